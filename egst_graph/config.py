@@ -1,0 +1,170 @@
+"""Typed, validated configuration, loaded from YAML.
+
+Every section is a frozen pydantic model with its defaults from ``../shared/SPEC.md``. A bad
+value is reported as ``ConfigError`` naming the file, the dotted key and the allowed range, never
+as a pydantic traceback.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal, TypeVar
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown or out of range."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class RingConfig(_Section):
+    """Geometry of the ultrasonic ring (SPEC section 1)."""
+
+    n_sensors: int = Field(12, ge=1, le=64)
+    radius: float = Field(0.20, ge=0.0, le=2.0, description="mounting circle radius, m")
+    fov_deg: float = Field(65.0, gt=0.0, lt=180.0, description="full cone angle")
+    min_range: float = Field(0.50, ge=0.0, le=5.0)
+    max_range: float = Field(5.00, gt=0.0, le=20.0)
+    yaws_deg: tuple[float, ...] | None = Field(
+        None, description="facing of each sensor; default: sensor k at -(k-1)*360/n deg (clockwise)"
+    )
+
+    @model_validator(mode="after")
+    def _check(self) -> "RingConfig":
+        if self.min_range >= self.max_range:
+            raise ValueError(f"min_range ({self.min_range}) must be below max_range ({self.max_range})")
+        if self.yaws_deg is not None and len(self.yaws_deg) != self.n_sensors:
+            raise ValueError(f"yaws_deg has {len(self.yaws_deg)} entries, n_sensors is {self.n_sensors}")
+        return self
+
+    def sensor_yaws(self) -> np.ndarray:
+        """Facing of every sensor in ``base_link``, radians."""
+        if self.yaws_deg is not None:
+            return np.radians(np.asarray(self.yaws_deg, float))
+        return -np.arange(self.n_sensors) * (2.0 * np.pi / self.n_sensors)
+
+    def mounts(self) -> np.ndarray:
+        """(N, 3) mounting pose of every sensor in ``base_link``: on the circle, facing outward."""
+        yaw = self.sensor_yaws()
+        return np.stack([self.radius * np.cos(yaw), self.radius * np.sin(yaw), yaw], axis=-1)
+
+    def frame_ids(self) -> list[str]:
+        return [f"us_{k + 1:02d}" for k in range(self.n_sensors)]
+
+
+class UltrasonicConfig(_Section):
+    """The sensor model: physics and timing of single-echo sonars (DYP-A21 class)."""
+
+    ring: RingConfig = RingConfig()
+    cycle_hz: float = Field(3.0, gt=0.0, le=100.0, description="full cycles of the ring per second")
+    schedule: Literal["sequential", "grouped"] = "sequential"
+    rays_per_cone: int = Field(33, ge=3, le=257, description="rays sampled across the cone")
+    edge_gain: float = Field(
+        0.25, gt=0.0, le=1.0, description="transducer sensitivity at the cone edge, relative to the axis"
+    )
+    range_noise_const: float = Field(0.005, ge=0.0, le=0.5, description="1-sigma noise, m")
+    range_noise_frac: float = Field(0.0015, ge=0.0, le=0.1, description="1-sigma noise per metre")
+    resolution: float = Field(0.001, ge=0.0, le=0.1, description="output quantum, m (A21: 1 mm)")
+    temperature_c: float = Field(20.0, ge=-40.0, le=80.0, description="air temperature")
+    compensation_temperature_c: float = Field(
+        20.0, ge=-40.0, le=80.0, description="temperature the sensor assumes for the speed of sound"
+    )
+    dropout_prob: float = Field(0.01, ge=0.0, le=1.0, description="echo missed: reported as no echo")
+    invalid_prob: float = Field(0.002, ge=0.0, le=1.0, description="garbled reading: reported as nan")
+    crosstalk_prob: float = Field(0.0, ge=0.0, le=1.0, description="chance that a group-mate's echo is heard")
+    detection_threshold: float = Field(0.05, gt=0.0, le=1.0, description="echo amplitude needed to trigger")
+
+
+class LidarConfig(_Section):
+    """2-D LiDAR (RPLIDAR A2 class): 720 bins, 10 Hz."""
+
+    n_beams: int = Field(720, ge=8, le=8192)
+    rate_hz: float = Field(10.0, gt=0.0, le=100.0)
+    min_range: float = Field(0.15, ge=0.0, le=5.0)
+    max_range: float = Field(12.0, gt=0.0, le=100.0)
+    range_noise: float = Field(0.01, ge=0.0, le=1.0, description="1-sigma, m")
+    mount: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="base_link -> laser (x, y, yaw)")
+
+
+class MocapConfig(_Section):
+    rate_hz: float = Field(50.0, gt=0.0, le=1000.0)
+    position_noise: float = Field(0.001, ge=0.0, le=0.1, description="1-sigma, m")
+    yaw_noise: float = Field(0.002, ge=0.0, le=0.1, description="1-sigma, rad")
+
+
+class RobotConfig(_Section):
+    """Omnidirectional Mecanum base (Robomaster AI class)."""
+
+    max_speed: float = Field(0.5, gt=0.0, le=5.0, description="m/s")
+    max_accel: float = Field(0.8, gt=0.0, le=10.0, description="m/s^2")
+    max_yaw_rate: float = Field(1.2, gt=0.0, le=10.0, description="rad/s")
+    max_yaw_accel: float = Field(2.5, gt=0.0, le=50.0, description="rad/s^2")
+    radius: float = Field(0.30, gt=0.0, le=2.0, description="footprint radius for collision checks, m")
+    clearance: float = Field(0.15, ge=0.0, le=2.0, description="extra margin kept from obstacles, m")
+
+
+class SimConfig(_Section):
+    """One simulated recording."""
+
+    world: str = "paper-room"
+    duration: float = Field(60.0, gt=0.0, le=24 * 3600.0, description="s")
+    seed: int = Field(0, ge=0)
+    conditions: tuple[Literal["smoke", "glass", "foam", "metal"], ...] = ()
+    ultrasonic: UltrasonicConfig = UltrasonicConfig()
+    lidar: LidarConfig = LidarConfig()
+    mocap: MocapConfig = MocapConfig()
+    robot: RobotConfig = RobotConfig()
+
+
+S = TypeVar("S", bound=BaseModel)
+
+
+def _format_errors(err: ValidationError, source: str) -> str:
+    lines = []
+    for e in err.errors():
+        key = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        msg = e["msg"]
+        ctx = e.get("ctx") or {}
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        elif ctx:
+            bounds = ", ".join(f"{k} {v}" for k, v in ctx.items() if k in ("ge", "gt", "le", "lt"))
+            if bounds:
+                msg = f"{msg} (allowed: {bounds}; got {e.get('input')!r})"
+        lines.append(f"{source}: {key}: {msg}")
+    return "\n".join(lines)
+
+
+def build(model: type[S], data: dict[str, Any] | None, source: str = "config") -> S:
+    """Validate ``data`` into ``model``; errors become ``ConfigError`` naming each bad key."""
+    try:
+        return model.model_validate(data or {})
+    except ValidationError as err:
+        raise ConfigError(_format_errors(err, source)) from None
+
+
+def load_yaml(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such config file")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: not valid YAML: {err}") from None
+    if data is not None and not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping, got {type(data).__name__}")
+    return data or {}
+
+
+def load(model: type[S], path: str | Path, section: str | None = None) -> S:
+    """Load ``model`` from a YAML file, optionally from one top-level ``section`` of it."""
+    data = load_yaml(path)
+    if section is not None:
+        data = data.get(section, {})
+    return build(model, data, source=str(path) + (f"[{section}]" if section else ""))

@@ -1,0 +1,103 @@
+"""SE(2) geometry on numpy arrays.
+
+A pose is ``(x, y, yaw)``; every function broadcasts over leading axes, so a trajectory is an
+``(T, 3)`` array and the same call composes one pose or a million. The tangent order
+``(x, y, yaw)`` is GTSAM's ``Pose2`` order, so covariances pass through unchanged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+ArrayLike = np.ndarray
+
+
+def wrap(angle: ArrayLike) -> np.ndarray:
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def compose(a: ArrayLike, b: ArrayLike) -> np.ndarray:
+    """a * b: the pose b (expressed in frame a) in a's parent frame."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    x = a[..., 0] + c * b[..., 0] - s * b[..., 1]
+    y = a[..., 1] + s * b[..., 0] + c * b[..., 1]
+    return np.stack([x, y, wrap(a[..., 2] + b[..., 2])], axis=-1)
+
+
+def inverse(a: ArrayLike) -> np.ndarray:
+    a = np.asarray(a, float)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    x = -c * a[..., 0] - s * a[..., 1]
+    y = s * a[..., 0] - c * a[..., 1]
+    return np.stack([x, y, wrap(-a[..., 2])], axis=-1)
+
+
+def between(a: ArrayLike, b: ArrayLike) -> np.ndarray:
+    """a^-1 * b: the pose b seen from a (GTSAM's ``a.between(b)``)."""
+    return compose(inverse(a), b)
+
+
+def transform_points(pose: ArrayLike, points: ArrayLike) -> np.ndarray:
+    """Map points ``(..., P, 2)`` from the pose's frame to its parent frame.
+
+    ``pose`` has shape ``(..., 3)`` and broadcasts against the points' leading axes.
+    """
+    pose, points = np.asarray(pose, float), np.asarray(points, float)
+    c, s = np.cos(pose[..., 2])[..., None], np.sin(pose[..., 2])[..., None]
+    x = pose[..., 0][..., None] + c * points[..., 0] - s * points[..., 1]
+    y = pose[..., 1][..., None] + s * points[..., 0] + c * points[..., 1]
+    return np.stack([x, y], axis=-1)
+
+
+def relative_chain(poses: ArrayLike) -> np.ndarray:
+    """Relative motions between consecutive poses: ``out[k] = between(p[k-1], p[k])``, out[0] = 0."""
+    poses = np.asarray(poses, float)
+    rel = np.zeros_like(poses)
+    rel[1:] = between(poses[:-1], poses[1:])
+    return rel
+
+
+def accumulate(start: ArrayLike, rel: ArrayLike) -> np.ndarray:
+    """Compose relative motions from ``start``: the inverse of :func:`relative_chain`.
+
+    ``rel[0]`` is ignored (the start pose is frame 0), matching ``relative_chain``.
+    """
+    rel = np.asarray(rel, float)
+    out = np.empty_like(rel)
+    out[0] = start
+    for k in range(1, len(rel)):
+        out[k] = compose(out[k - 1], rel[k])
+    return out
+
+
+def interpolate(times: ArrayLike, poses: ArrayLike, query: ArrayLike) -> np.ndarray:
+    """Linear interpolation of positions and shortest-arc interpolation of yaw.
+
+    ``times`` must be increasing; queries outside are clamped to the ends.
+    """
+    times, poses, query = np.asarray(times, float), np.asarray(poses, float), np.asarray(query, float)
+    if len(times) == 1:
+        return np.broadcast_to(poses[0], query.shape + (3,)).copy()
+    idx = np.clip(np.searchsorted(times, query, side="right") - 1, 0, len(times) - 2)
+    t0, t1 = times[idx], times[idx + 1]
+    w = np.clip((query - t0) / np.maximum(t1 - t0, 1e-12), 0.0, 1.0)
+    p0, p1 = poses[idx], poses[idx + 1]
+    xy = p0[..., :2] + w[..., None] * (p1[..., :2] - p0[..., :2])
+    yaw = wrap(p0[..., 2] + w * wrap(p1[..., 2] - p0[..., 2]))
+    return np.concatenate([xy, yaw[..., None]], axis=-1)
+
+
+def yaw_to_quaternion(yaw: ArrayLike) -> np.ndarray:
+    """(qx, qy, qz, qw) of a rotation about z."""
+    yaw = np.asarray(yaw, float)
+    z = np.zeros_like(yaw)
+    return np.stack([z, z, np.sin(yaw / 2), np.cos(yaw / 2)], axis=-1)
+
+
+def quaternion_to_yaw(q: ArrayLike) -> np.ndarray:
+    """Yaw of (qx, qy, qz, qw); the planar part of a general quaternion."""
+    q = np.asarray(q, float)
+    qx, qy, qz, qw = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))

@@ -1,0 +1,1 @@
+"""Evaluation: metrics, LiDAR baseline, real-geometry benchmarks, ablations, figures, reports."""

@@ -1,0 +1,1 @@
+"""Learned front end: sliding window, scan generator, pose head with covariance, training."""
