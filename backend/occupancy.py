@@ -1,0 +1,287 @@
+"""Log-odds occupancy grid: integrate range scans at poses, export as a ROS map_server map.
+
+The grid stores log-odds ``l = log(p / (1 - p))`` per cell, 0 = unknown. Cell ``(row, col)``
+covers ``[x0 + col*res, x0 + (col+1)*res) x [y0 + row*res, y0 + (row+1)*res)``: row 0 is the
+lowest y in memory; :meth:`OccupancyGrid.save` flips it, because a map_server image has row 0 at
+the top (max y) and ``origin`` is the pose of the lower-left pixel (SPEC section 3).
+
+A scan is integrated once per call: every cell takes the strongest update of all the beams that
+touch it (not the sum), so the cells near the robot, crossed by hundreds of beams, are not driven
+to "free" by one scan. A beam's confidence scales its update.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from egst_graph import se2
+
+OCCUPIED_THRESH = 0.65
+FREE_THRESH = 0.196
+PGM_OCCUPIED, PGM_FREE, PGM_UNKNOWN = 0, 254, 205
+
+
+class OccupancyGrid:
+    """A log-odds grid that grows to fit what it sees, or keeps fixed ``bounds``."""
+
+    def __init__(self, resolution: float = 0.05, bounds: tuple[float, float, float, float] | None = None,
+                 l_occ: float = 0.85, l_free: float = -0.4, l_min: float = -4.0, l_max: float = 4.0,
+                 grow_margin: float = 5.0) -> None:
+        if resolution <= 0:
+            raise ValueError(f"resolution must be positive, got {resolution}")
+        self.resolution = float(resolution)
+        self.l_occ, self.l_free, self.l_min, self.l_max = l_occ, l_free, l_min, l_max
+        self.fixed = bounds is not None
+        self.grow_margin = grow_margin
+        if bounds is None:
+            bounds = (-grow_margin, -grow_margin, grow_margin, grow_margin)
+        xmin, ymin, xmax, ymax = bounds
+        self.origin = np.array([xmin, ymin], float)  # world position of cell (0, 0)'s corner
+        w = max(1, int(np.ceil((xmax - xmin) / resolution)))
+        h = max(1, int(np.ceil((ymax - ymin) / resolution)))
+        self.logodds = np.zeros((h, w), np.float32)
+
+    # ---- geometry -------------------------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.logodds.shape
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        h, w = self.shape
+        x0, y0 = self.origin
+        return (x0, y0, x0 + w * self.resolution, y0 + h * self.resolution)
+
+    def cells(self, points: np.ndarray) -> np.ndarray:
+        """(P, 2) integer (row, col) of world points; may lie outside the grid."""
+        rc = np.floor((np.asarray(points, float) - self.origin) / self.resolution).astype(np.int64)
+        return rc[..., ::-1]
+
+    def cell_centres(self, rc: np.ndarray) -> np.ndarray:
+        """World (x, y) of the centres of cells ``(P, 2)`` (row, col)."""
+        rc = np.asarray(rc)
+        return self.origin + (rc[..., ::-1] + 0.5) * self.resolution
+
+    def _grow_to(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        """Enlarge the array so that world box [lo, hi] fits, in ``grow_margin`` steps."""
+        xmin, ymin, xmax, ymax = self.bounds
+        pad_lo = np.maximum(0.0, np.array([xmin, ymin]) - lo)
+        pad_hi = np.maximum(0.0, hi - np.array([xmax, ymax]))
+        if not (pad_lo.any() or pad_hi.any()):
+            return
+        step = self.grow_margin
+        n_lo = np.ceil(np.where(pad_lo > 0, pad_lo + step, 0) / self.resolution).astype(int)
+        n_hi = np.ceil(np.where(pad_hi > 0, pad_hi + step, 0) / self.resolution).astype(int)
+        self.logodds = np.pad(self.logodds, ((n_lo[1], n_hi[1]), (n_lo[0], n_hi[0])))
+        self.origin = self.origin - n_lo * self.resolution
+
+    # ---- updates ----------------------------------------------------------------------------
+    def integrate(self, pose: np.ndarray, ranges: np.ndarray, angles: np.ndarray,
+                  weights: np.ndarray | None = None, max_range: float = 5.0,
+                  inf_is_free: bool = False) -> None:
+        """Integrate one scan taken at ``pose`` (x, y, yaw of the scanner in the world).
+
+        ``ranges (B,)`` along ``angles (B,)`` (in the scanner frame), SPEC encoding: a finite
+        range within ``max_range`` marks its end cell occupied and the cells before it free; a
+        finite range beyond ``max_range`` (and ``+inf`` if ``inf_is_free``) clears up to
+        ``max_range``; ``-inf`` / ``nan`` / ``+inf`` otherwise say nothing. ``weights (B,)`` in
+        [0, 1] scale each beam's update (a generated scan's confidence).
+        """
+        ranges = np.asarray(ranges, float).reshape(-1)
+        angles = np.asarray(angles, float).reshape(-1)
+        w = np.ones_like(ranges) if weights is None else np.clip(np.asarray(weights, float).reshape(-1), 0, 1)
+        if not (len(ranges) == len(angles) == len(w)):
+            raise ValueError(f"ranges {len(ranges)}, angles {len(angles)}, weights {len(w)}: lengths differ")
+        hit = np.isfinite(ranges) & (ranges > 0) & (ranges <= max_range)
+        clear = (np.isfinite(ranges) & (ranges > max_range)) | (inf_is_free & (ranges == np.inf))
+        use = (hit | clear) & (w > 0)
+        if not use.any():
+            return
+        length = np.where(hit, ranges, max_range)[use]
+        hit, w = hit[use], w[use]
+        world_angle = pose[2] + angles[use]
+        direction = np.stack([np.cos(world_angle), np.sin(world_angle)], axis=1)
+        origin = np.asarray(pose[:2], float)
+        ends = origin + direction * length[:, None]
+
+        # Free space: samples every half cell up to half a cell before the end point.
+        step = 0.5 * self.resolution
+        n = int(np.ceil(length.max() / step))
+        s = np.arange(n) * step
+        inside = s[None, :] < (length[:, None] - 0.5 * self.resolution)
+        free_pts = origin + direction[:, None, :] * s[None, :, None]
+        free_pts, free_w = free_pts[inside], np.broadcast_to(w[:, None], inside.shape)[inside]
+        hit_pts, hit_w = ends[hit], w[hit]
+
+        lo = np.minimum(origin, ends.min(0)) - self.resolution
+        hi = np.maximum(origin, ends.max(0)) + self.resolution
+        if self.fixed:
+            free_pts, free_w = self._inside(free_pts, free_w)
+            hit_pts, hit_w = self._inside(hit_pts, hit_w)
+        else:
+            self._grow_to(lo, hi)
+        self._apply(self.cells(free_pts), free_w, self.cells(hit_pts), hit_w)
+
+    def _inside(self, pts: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        rc = self.cells(pts)
+        ok = np.all((rc >= 0) & (rc < np.array(self.shape)), axis=1)
+        return pts[ok], w[ok]
+
+    def _apply(self, free_rc: np.ndarray, free_w: np.ndarray, hit_rc: np.ndarray, hit_w: np.ndarray) -> None:
+        """Strongest update per cell, in a window around this scan; occupied wins over free."""
+        all_rc = np.concatenate([free_rc, hit_rc])
+        if len(all_rc) == 0:
+            return
+        r0, c0 = all_rc.min(0)
+        r1, c1 = all_rc.max(0) + 1
+        win = (r1 - r0, c1 - c0)
+        best_free = np.zeros(win[0] * win[1])
+        best_hit = np.zeros(win[0] * win[1])
+        np.maximum.at(best_free, (free_rc[:, 0] - r0) * win[1] + (free_rc[:, 1] - c0), free_w)
+        np.maximum.at(best_hit, (hit_rc[:, 0] - r0) * win[1] + (hit_rc[:, 1] - c0), hit_w)
+        update = np.where(best_hit > 0, self.l_occ * best_hit, self.l_free * best_free).reshape(win)
+        view = self.logodds[r0:r1, c0:c1]
+        np.clip(view + update, self.l_min, self.l_max, out=view)
+
+    def clear(self) -> None:
+        """Forget everything (before a rebuild at new poses), keeping the extent."""
+        self.logodds[:] = 0.0
+
+    # ---- queries -----------------------------------------------------------------------------
+    def probabilities(self) -> np.ndarray:
+        """(H, W) occupancy probability, row 0 = lowest y."""
+        return 1.0 / (1.0 + np.exp(-self.logodds.astype(float)))
+
+    def occupied_points(self, threshold: float = OCCUPIED_THRESH) -> np.ndarray:
+        """(M, 2) world centres of the cells with p >= threshold."""
+        return self.cell_centres(np.argwhere(self.probabilities() >= threshold))
+
+    def trinary(self) -> np.ndarray:
+        """(H, W) uint8 map_server image values in memory order (row 0 = lowest y)."""
+        p = self.probabilities()
+        img = np.full(p.shape, PGM_UNKNOWN, np.uint8)
+        img[p >= OCCUPIED_THRESH] = PGM_OCCUPIED
+        img[p <= FREE_THRESH] = PGM_FREE
+        return img
+
+    # ---- files -------------------------------------------------------------------------------
+    def save(self, directory: str | Path, name: str = "map") -> tuple[Path, Path]:
+        """Write ``name.pgm`` + ``name.yaml`` (ROS map_server, trinary), atomically."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        img = self.trinary()[::-1]  # image row 0 = top = max y
+        h, w = img.shape
+        pgm = f"P5\n{w} {h}\n255\n".encode() + np.ascontiguousarray(img).tobytes()
+        meta = {
+            "image": f"{name}.pgm",
+            "resolution": self.resolution,
+            "origin": [float(self.origin[0]), float(self.origin[1]), 0.0],
+            "negate": 0,
+            "occupied_thresh": OCCUPIED_THRESH,
+            "free_thresh": FREE_THRESH,
+            "mode": "trinary",
+        }
+        pgm_path, yaml_path = directory / f"{name}.pgm", directory / f"{name}.yaml"
+        _atomic_write(pgm_path, pgm)
+        _atomic_write(yaml_path, yaml.safe_dump(meta, sort_keys=False, default_flow_style=None).encode())
+        return pgm_path, yaml_path
+
+    @classmethod
+    def load(cls, yaml_path: str | Path) -> "OccupancyGrid":
+        """Read a map_server map (any negate/thresholds); unknown cells load as log-odds 0."""
+        yaml_path = Path(yaml_path)
+        meta = yaml.safe_load(yaml_path.read_text())
+        for key in ("image", "resolution", "origin"):
+            if key not in meta:
+                raise ValueError(f"{yaml_path}: missing key {key!r}")
+        img = read_pgm(yaml_path.parent / meta["image"])
+        occ = img.astype(float) / 255.0 if meta.get("negate", 0) else (255.0 - img) / 255.0
+        grid = cls(float(meta["resolution"]))
+        grid.fixed = True
+        grid.origin = np.array(meta["origin"][:2], float)
+        l = np.zeros(img.shape, np.float32)
+        l[occ > float(meta.get("occupied_thresh", OCCUPIED_THRESH))] = grid.l_max
+        l[occ < float(meta.get("free_thresh", FREE_THRESH))] = grid.l_min
+        grid.logodds = l[::-1].copy()
+        return grid
+
+    def save_png(self, path: str | Path, trajectories: Mapping[str, np.ndarray] | None = None,
+                 min_pixels: int = 800) -> Path:
+        """A picture of the map (grey levels = probability) with trajectories drawn on it."""
+        from PIL import Image, ImageDraw
+
+        grey = (255 * (1.0 - self.probabilities()))[::-1].astype(np.uint8)
+        scale = max(1, int(np.ceil(min_pixels / max(grey.shape))))
+        img = Image.fromarray(grey, "L").resize((grey.shape[1] * scale, grey.shape[0] * scale),
+                                                Image.NEAREST).convert("RGB")
+        draw = ImageDraw.Draw(img)
+        colours = [(220, 40, 40), (40, 120, 220), (40, 170, 60), (200, 120, 20), (150, 60, 190)]
+        h = grey.shape[0]
+        for i, (label, traj) in enumerate((trajectories or {}).items()):
+            xy = np.asarray(traj, float)[:, :2]
+            px = (xy - self.origin) / self.resolution * scale
+            px[:, 1] = h * scale - px[:, 1]
+            colour = colours[i % len(colours)]
+            if len(px) > 1:
+                draw.line([tuple(p) for p in px], fill=colour, width=max(1, scale // 2))
+            if len(px):
+                draw.ellipse([px[0, 0] - 4, px[0, 1] - 4, px[0, 0] + 4, px[0, 1] + 4], outline=colour, width=2)
+            draw.text((8, 8 + 14 * i), str(label), fill=colour)
+        buf = io.BytesIO()
+        img.save(buf, format="PNG")
+        path = Path(path)
+        _atomic_write(path, buf.getvalue())
+        return path
+
+
+def scan_points(pose: np.ndarray, ranges: np.ndarray, angles: np.ndarray, max_range: float = np.inf) -> np.ndarray:
+    """(P, 2) world end points of the finite beams of a scan taken at ``pose``."""
+    ranges = np.asarray(ranges, float)
+    ok = np.isfinite(ranges) & (ranges > 0) & (ranges <= max_range)
+    local = np.stack([ranges[ok] * np.cos(angles[ok]), ranges[ok] * np.sin(angles[ok])], axis=1)
+    return se2.transform_points(pose, local)
+
+
+def read_pgm(path: str | Path) -> np.ndarray:
+    """A binary (P5) 8-bit PGM as an (H, W) uint8 array; comments allowed in the header."""
+    data = Path(path).read_bytes()
+    tokens: list[bytes] = []
+    pos = 0
+    while len(tokens) < 4:
+        while data[pos:pos + 1].isspace():
+            pos += 1
+        if data[pos:pos + 1] == b"#":
+            pos = data.index(b"\n", pos) + 1
+            continue
+        end = pos
+        while not data[end:end + 1].isspace():
+            end += 1
+        tokens.append(data[pos:end])
+        pos = end
+    if tokens[0] != b"P5":
+        raise ValueError(f"{path}: not a binary PGM (magic {tokens[0]!r})")
+    w, h, maxval = int(tokens[1]), int(tokens[2]), int(tokens[3])
+    if maxval > 255:
+        raise ValueError(f"{path}: 16-bit PGM not supported (maxval {maxval})")
+    pixels = np.frombuffer(data, np.uint8, count=w * h, offset=pos + 1)
+    return pixels.reshape(h, w)
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    """Temp file in the same folder, then rename: a reader never sees half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise

@@ -1,0 +1,234 @@
+"""A planar pose graph on GTSAM: one key per pose, batch Levenberg-Marquardt or iSAM2.
+
+The graph keeps every factor and initial value it was given, so the same object can be solved
+incrementally (iSAM2 sees only what is new at each :meth:`PoseGraph.update`, as GTSAM's own
+examples insist) and, at any time, in batch from scratch (:meth:`PoseGraph.optimize`). Nothing
+here knows about sensors: the ultrasonic mapper, the LiDAR baseline and the g2o benchmark all use
+it the same way.
+
+Covariances are in ``Pose2`` tangent order (x, y, yaw), the same order as ``egst_graph.se2``.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import gtsam
+import numpy as np
+
+Kernel = Literal["none", "huber", "cauchy"]
+
+_WEAK_PRIOR_SIGMAS = np.array([10.0, 10.0, np.pi])  # anchors a pose without saying where it is
+
+
+class IndeterminantSystem(RuntimeError):
+    """The linear system could not be solved even after anchoring the new poses."""
+
+
+def key(i: int) -> int:
+    """The GTSAM key of pose ``i``."""
+    return gtsam.symbol("x", int(i))
+
+
+def noise_model(cov: np.ndarray, kernel: Kernel = "none", width: float = 1.0) -> gtsam.noiseModel.Base:
+    """Gaussian noise of a 3x3 covariance, optionally wrapped in a robust M-estimator.
+
+    The covariance is symmetrised and its eigenvalues clipped to [1e-10, 1e6], so a network that
+    predicts an almost singular or absurd covariance cannot make the system indeterminant.
+    ``width`` is the kernel's threshold in standard deviations (whitened units).
+    """
+    cov = np.asarray(cov, float)
+    if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
+        raise ValueError(f"covariance must be a finite 3x3 matrix, got shape {cov.shape}: {cov.tolist()}")
+    cov = 0.5 * (cov + cov.T)
+    w, v = np.linalg.eigh(cov)
+    cov = (v * np.clip(w, 1e-10, 1e6)) @ v.T
+    gaussian = gtsam.noiseModel.Gaussian.Covariance(cov)
+    if kernel == "none":
+        return gaussian
+    if kernel == "huber":
+        est = gtsam.noiseModel.mEstimator.Huber.Create(width)
+    elif kernel == "cauchy":
+        est = gtsam.noiseModel.mEstimator.Cauchy.Create(width)
+    else:
+        raise ValueError(f"unknown robust kernel {kernel!r}; use none, huber or cauchy")
+    return gtsam.noiseModel.Robust.Create(est, gaussian)
+
+
+def _pose2(p: np.ndarray) -> gtsam.Pose2:
+    return gtsam.Pose2(float(p[0]), float(p[1]), float(p[2]))
+
+
+def _array(p: gtsam.Pose2) -> np.ndarray:
+    return np.array([p.x(), p.y(), p.theta()])
+
+
+def _is_indeterminant(err: RuntimeError) -> bool:
+    text = str(err)
+    return "Indeterminant" in text or "Indeterminate" in text
+
+
+class PoseGraph:
+    """Poses ``i`` (any ints, usually frame or keyframe numbers) and factors between them.
+
+    ``incremental=True`` keeps an iSAM2 solution current after every :meth:`update`;
+    ``incremental=False`` solves only when :meth:`optimize` is called (initial guesses until then).
+    """
+
+    def __init__(self, incremental: bool = True, relinearize_threshold: float = 0.01,
+                 loop_iterations: int = 3) -> None:
+        self.incremental = incremental
+        self.loop_iterations = loop_iterations
+        self.graph = gtsam.NonlinearFactorGraph()  # everything, for batch solves and rebuilds
+        self.initial = gtsam.Values()  # every pose's first guess
+        self._params = gtsam.ISAM2Params()
+        self._params.setRelinearizeThreshold(relinearize_threshold)
+        self._isam = gtsam.ISAM2(self._params)
+        self._new_graph = gtsam.NonlinearFactorGraph()
+        self._new_values = gtsam.Values()
+        self._estimate = gtsam.Values()  # latest solution (or guesses where not solved yet)
+        self._loop_pending = False
+        self._indices: list[int] = []
+
+    # ---- building ------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self._indices)
+
+    def __contains__(self, i: int) -> bool:
+        return self._estimate.exists(key(i))
+
+    @property
+    def indices(self) -> list[int]:
+        return list(self._indices)
+
+    def add_pose(self, i: int, guess: np.ndarray) -> None:
+        """A new pose variable with its initial guess (e.g. the previous estimate composed with odometry)."""
+        if i in self:
+            raise ValueError(f"pose {i} already in the graph")
+        p = _pose2(guess)
+        self.initial.insert(key(i), p)
+        self._new_values.insert(key(i), p)
+        self._estimate.insert(key(i), p)
+        self._indices.append(int(i))
+
+    def add_prior(self, i: int, pose: np.ndarray, cov: np.ndarray, kernel: Kernel = "none",
+                  width: float = 1.0) -> None:
+        self.add_factor(gtsam.PriorFactorPose2(key(i), _pose2(pose), noise_model(cov, kernel, width)))
+
+    def add_between(self, i: int, j: int, rel: np.ndarray, cov: np.ndarray, kernel: Kernel = "none",
+                    width: float = 1.0) -> None:
+        """Pose j seen from pose i is ``rel`` (x, y, yaw) with covariance ``cov``."""
+        self.add_factor(gtsam.BetweenFactorPose2(key(i), key(j), _pose2(rel), noise_model(cov, kernel, width)))
+
+    def add_loop(self, i: int, j: int, rel: np.ndarray, cov: np.ndarray, kernel: Kernel = "cauchy",
+                 width: float = 1.0) -> None:
+        """A loop closure: a between factor, robust by default; the next update iterates more."""
+        self.add_between(i, j, rel, cov, kernel, width)
+        self._loop_pending = True
+
+    def add_factor(self, factor: gtsam.NonlinearFactor) -> None:
+        """Any GTSAM factor over keys made with :func:`key` (e.g. a ``CustomFactor``)."""
+        self.graph.add(factor)
+        self._new_graph.add(factor)
+
+    # ---- solving -----------------------------------------------------------------------------
+    def update(self) -> str | None:
+        """Feed the new factors and values to iSAM2 (no-op in batch mode).
+
+        Returns None, or a sentence saying how an indeterminant system was recovered from (weak
+        priors on the new poses and a rebuild from the whole graph). Raises
+        :class:`IndeterminantSystem` if even that fails; the previous estimate is kept.
+        """
+        if not self.incremental:
+            self._new_graph, self._new_values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+            return None
+        new_graph, new_values = self._new_graph, self._new_values
+        self._new_graph, self._new_values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        extra = self.loop_iterations if self._loop_pending else 0
+        self._loop_pending = False
+        try:
+            self._isam_update(self._isam, new_graph, new_values, extra)
+            self._refresh(new_values)
+            return None
+        except RuntimeError as err:
+            if not _is_indeterminant(err):
+                raise
+            return self._rebuild_anchored(new_values, str(err).strip().splitlines()[:2])
+
+    def _isam_update(self, isam: gtsam.ISAM2, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                     extra: int) -> None:
+        isam.update(graph, values)
+        for _ in range(extra):
+            isam.update()
+
+    def _refresh(self, new_values: gtsam.Values) -> None:
+        """Pull only the new poses from iSAM2 (flat cost); a full copy is made on demand only."""
+        for k in new_values.keys():
+            self._estimate.update(k, self._isam.calculateEstimatePose2(k))
+
+    def _rebuild_anchored(self, new_values: gtsam.Values, reason: list[str]) -> str:
+        anchors = gtsam.NonlinearFactorGraph()
+        weak = gtsam.noiseModel.Diagonal.Sigmas(_WEAK_PRIOR_SIGMAS)
+        for k in new_values.keys():
+            anchors.add(gtsam.PriorFactorPose2(k, new_values.atPose2(k), weak))
+        for i in range(anchors.size()):
+            self.graph.add(anchors.at(i))
+        isam = gtsam.ISAM2(self._params)
+        try:
+            self._isam_update(isam, self.graph, self._estimate, self.loop_iterations)
+        except RuntimeError as err:
+            if not _is_indeterminant(err):
+                raise
+            raise IndeterminantSystem(f"indeterminant even with weak priors on {new_values.size()} new "
+                                      f"pose(s): {' '.join(reason)}") from None
+        self._isam = isam
+        self._estimate = isam.calculateEstimate()
+        names = sorted(gtsam.Symbol(k).index() for k in new_values.keys())
+        return (f"indeterminant system at pose(s) {names}: {' '.join(reason)}; "
+                f"anchored them with weak priors and rebuilt iSAM2")
+
+    def optimize(self, max_iterations: int = 100) -> float:
+        """Batch Levenberg-Marquardt over the whole graph from the current estimate; returns the error.
+
+        In incremental mode iSAM2 is then restarted from the batch solution, so later updates
+        continue from it.
+        """
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(max_iterations)
+        params.setRelativeErrorTol(1e-6)
+        params.setAbsoluteErrorTol(1e-9)
+        self.update()  # iSAM2 must have seen every factor before it restarts from the batch solution
+        if self.incremental:
+            self._estimate = self._isam.calculateEstimate()
+        result = gtsam.LevenbergMarquardtOptimizer(self.graph, self._estimate, params).optimize()
+        self._estimate = result
+        if self.incremental:
+            self._isam = gtsam.ISAM2(self._params)
+            self._isam.update(self.graph, result)
+        return self.graph.error(result)
+
+    # ---- reading -----------------------------------------------------------------------------
+    def pose(self, i: int) -> np.ndarray:
+        """The current estimate of pose ``i`` (in incremental mode straight from iSAM2)."""
+        if self.incremental and self._isam.valueExists(key(i)):
+            return _array(self._isam.calculateEstimatePose2(key(i)))
+        return _array(self._estimate.atPose2(key(i)))
+
+    def estimate(self) -> np.ndarray:
+        """(N, 3) poses in the order they were added. In incremental mode, a full iSAM2 solve."""
+        if self.incremental and len(self._indices):
+            self._estimate = self._isam.calculateEstimate()
+        return np.array([_array(self._estimate.atPose2(key(i))) for i in self._indices]).reshape(-1, 3)
+
+    def error(self) -> float:
+        """Total factor error (0.5 * sum of squared whitened residuals) at the current estimate."""
+        if self.incremental and len(self._indices):
+            self._estimate = self._isam.calculateEstimate()
+        return self.graph.error(self._estimate)
+
+    def marginal_covariance(self, i: int | None = None) -> np.ndarray:
+        """3x3 marginal covariance of pose ``i`` (default: the latest pose)."""
+        i = self._indices[-1] if i is None else i
+        if self.incremental:
+            return np.asarray(self._isam.marginalCovariance(key(i)))
+        return np.asarray(gtsam.Marginals(self.graph, self._estimate).marginalCovariance(key(i)))

@@ -1,0 +1,97 @@
+"""Occupancy grid: known geometry in, known cells out; the map_server files read back."""
+
+import numpy as np
+import pytest
+import yaml
+
+from backend.occupancy import OccupancyGrid, read_pgm
+
+
+def _wall_scan(distance: float, n: int = 181):
+    """A scanner at the origin facing a wall x = distance, beams from -60 to 60 deg."""
+    angles = np.radians(np.linspace(-60, 60, n))
+    return distance / np.cos(angles), angles
+
+
+def test_wall_cells_occupied_and_space_before_free():
+    grid = OccupancyGrid(0.05)
+    ranges, angles = _wall_scan(2.0)
+    for _ in range(5):  # 5 x l_free = -2: p = 0.12
+        grid.integrate(np.zeros(3), ranges, angles, max_range=5.0)
+    occ = grid.occupied_points()
+    assert len(occ) > 50
+    assert np.all(np.abs(occ[:, 0] - 2.0) < 0.05)  # every occupied cell is on the wall
+    p = grid.probabilities()
+    r, c = grid.cells(np.array([[1.0, 0.0]]))[0]
+    assert p[r, c] < 0.2  # free in front of the wall
+    r, c = grid.cells(np.array([[2.5, 0.0]]))[0]
+    assert p[r, c] == pytest.approx(0.5)  # behind the wall: unknown
+
+
+def test_pose_and_weights():
+    a, b = OccupancyGrid(0.05), OccupancyGrid(0.05)
+    ranges, angles = _wall_scan(2.0)
+    pose = np.array([1.0, -1.0, np.pi / 2])  # facing +y: the wall becomes y = 1
+    a.integrate(pose, ranges, angles)
+    b.integrate(pose, ranges, angles, weights=np.full_like(ranges, 0.5))
+    occ = a.occupied_points(0.6)
+    assert np.all(np.abs(occ[:, 1] - 1.0) < 0.05)
+    assert b.logodds.max() == pytest.approx(0.5 * a.logodds.max(), rel=1e-5)
+
+
+def test_inf_beams_clear_only_when_asked():
+    angles = np.zeros(1)
+    a, b = OccupancyGrid(0.05), OccupancyGrid(0.05)
+    a.integrate(np.zeros(3), np.array([np.inf]), angles, max_range=3.0)
+    b.integrate(np.zeros(3), np.array([np.inf]), angles, max_range=3.0, inf_is_free=True)
+    assert not a.logodds.any()
+    assert b.logodds.min() < 0 and b.logodds.max() == 0
+    xs = b.cell_centres(np.argwhere(b.logodds < 0))[:, 0]
+    assert xs.max() == pytest.approx(3.0, abs=0.06)
+    b.integrate(np.zeros(3), np.array([-np.inf, np.nan]), np.zeros(2))  # too close / invalid: nothing
+
+
+def test_fixed_bounds_do_not_grow():
+    grid = OccupancyGrid(0.1, bounds=(-1.0, -1.0, 1.0, 1.0))
+    grid.integrate(np.zeros(3), np.array([3.0]), np.zeros(1))
+    assert grid.shape == (20, 20)
+    assert grid.logodds[10, 19] < 0  # the ray clears up to the border
+
+
+def test_grid_grows_to_fit():
+    grid = OccupancyGrid(0.05, grow_margin=1.0)
+    grid.integrate(np.array([10.0, -7.0, 0.0]), np.array([2.0]), np.zeros(1))
+    assert len(grid.occupied_points(0.6)) == 1
+    assert grid.occupied_points(0.6)[0] == pytest.approx([12.025, -6.975], abs=0.026)
+
+
+def test_map_server_files(tmp_path):
+    grid = OccupancyGrid(0.05)
+    ranges, angles = _wall_scan(1.5)
+    for _ in range(3):
+        grid.integrate(np.array([0.0, 0.3, 0.0]), ranges, angles)
+    grid.save(tmp_path)
+    meta = yaml.safe_load((tmp_path / "map.yaml").read_text())
+    assert meta == {"image": "map.pgm", "resolution": 0.05, "origin": [*grid.origin.tolist(), 0.0],
+                    "negate": 0, "occupied_thresh": 0.65, "free_thresh": 0.196, "mode": "trinary"}
+    img = read_pgm(tmp_path / "map.pgm")
+    assert img.shape == grid.shape and set(np.unique(img)) <= {0, 205, 254}
+    # map_server convention: pixel (row, col) is at x = origin + col*res, y = origin + (H-1-row)*res
+    rows, cols = np.nonzero(img == 0)
+    x = meta["origin"][0] + (cols + 0.5) * 0.05
+    y = meta["origin"][1] + (img.shape[0] - 1 - rows + 0.5) * 0.05
+    assert np.all(np.abs(x - 1.5) < 0.05)
+    assert y.max() > 1.5 and y.min() < -0.9  # the wall spans y = 0.3 +- 1.5 tan 60
+    back = OccupancyGrid.load(tmp_path / "map.yaml")
+    assert np.array_equal(back.trinary(), grid.trinary())
+    assert np.allclose(back.origin, grid.origin)
+
+
+def test_png_with_trajectory(tmp_path):
+    from PIL import Image
+
+    grid = OccupancyGrid(0.05)
+    grid.integrate(np.zeros(3), *_wall_scan(2.0))
+    path = grid.save_png(tmp_path / "map.png", {"estimate": np.array([[0, 0, 0], [1, 0.5, 0]])})
+    img = np.asarray(Image.open(path))
+    assert img.ndim == 3 and (img[..., 0] > 200).any() & (img[..., 1] < 60).any()

@@ -1,0 +1,99 @@
+"""Pose graph: known answers on tiny graphs; batch and iSAM2 agree; robust loops resist outliers."""
+
+import numpy as np
+import pytest
+
+from backend.pose_graph import PoseGraph, key
+from egst_graph import se2
+
+SQUARE = np.array([[0, 0, 0], [2, 0, np.pi / 2], [2, 2, np.pi], [0, 2, -np.pi / 2]], float)
+
+
+def _square_graph(incremental: bool, noise: float = 0.0, seed: int = 0, loop=None, kernel="none"):
+    """Four laps of a 2 m square, odometry with a bias, one loop per lap back to pose 0."""
+    rng = np.random.default_rng(seed)
+    truth = np.concatenate([SQUARE] * 4 + [SQUARE[:1]])
+    g = PoseGraph(incremental=incremental)
+    cov = np.diag([0.05, 0.05, 0.01]) ** 2
+    g.add_pose(0, truth[0])
+    g.add_prior(0, truth[0], np.eye(3) * 1e-6)
+    g.update()
+    est = truth[0]
+    for k in range(1, len(truth)):
+        rel = se2.between(truth[k - 1], truth[k]) + np.array([0.02, 0.0, 0.01]) + rng.normal(0, noise, 3)
+        est = se2.compose(est, rel)
+        g.add_pose(k, est)
+        g.add_between(k - 1, k, rel, cov)
+        if k % 4 == 0:
+            g.add_loop(0, k, np.zeros(3), np.diag([0.01, 0.01, 0.005]) ** 2, kernel=kernel)
+        if loop is not None and k == loop[1]:
+            g.add_loop(loop[0], k, loop[2], np.diag([0.01, 0.01, 0.005]) ** 2, kernel="cauchy")
+        g.update()
+    return g, truth
+
+
+@pytest.mark.parametrize("incremental", [True, False])
+def test_loops_remove_drift(incremental):
+    g, truth = _square_graph(incremental)
+    before = np.linalg.norm(g.estimate()[:, :2] - truth[:, :2], axis=1).max() if not incremental else None
+    g.optimize()
+    err = np.linalg.norm(g.estimate()[:, :2] - truth[:, :2], axis=1)
+    assert err.max() < 0.05
+    if before is not None:
+        assert before > 0.2  # dead reckoning drifted; the loops pulled it back
+
+
+def test_incremental_matches_batch():
+    g, _ = _square_graph(True, noise=0.01)
+    isam = g.estimate()
+    g.optimize()
+    batch = g.estimate()
+    assert np.abs(isam - batch).max() < 0.01  # iSAM2 relinearises lazily: millimetres, not zero
+
+
+def test_marginal_covariance_grows_without_loops():
+    g = PoseGraph()
+    g.add_pose(0, np.zeros(3))
+    g.add_prior(0, np.zeros(3), np.eye(3) * 1e-8)
+    cov = np.diag([0.01, 0.01, 0.001])
+    for k in range(1, 4):
+        g.add_pose(k, np.array([k, 0.0, 0.0]))
+        g.add_between(k - 1, k, np.array([1.0, 0, 0]), cov)
+        g.update()
+    # straight chain, no yaw error at pose 0: x variance adds up exactly
+    assert g.marginal_covariance()[0, 0] == pytest.approx(0.03, rel=1e-3)
+    assert g.marginal_covariance(1)[0, 0] == pytest.approx(0.01, rel=1e-3)
+
+
+def test_false_loop_with_cauchy_does_not_wreck():
+    wrong = np.array([1.5, -1.0, 2.0])  # pose 10 claimed to be far from where it is
+    g, truth = _square_graph(True, loop=(3, 10, wrong))
+    g.optimize()
+    err = np.linalg.norm(g.estimate()[:, :2] - truth[:, :2], axis=1)
+    assert err.max() < 0.1
+
+
+def test_indeterminant_system_is_recovered():
+    import gtsam
+
+    g = PoseGraph()
+    g.add_pose(0, np.zeros(3))
+    g.add_prior(0, np.zeros(3), np.eye(3) * 1e-4)
+    g.update()
+    g.add_pose(1, np.array([1.0, 0, 0]))
+    # a factor that says nothing about yaw: rank-deficient information
+    g.add_factor(gtsam.BetweenFactorPose2(key(0), key(1), gtsam.Pose2(1, 0, 0),
+                                          gtsam.noiseModel.Diagonal.Precisions([100.0, 100.0, 0.0])))
+    event = g.update()
+    assert event is not None and "indeterminant" in event and "[1]" in event
+    assert g.pose(1) == pytest.approx([1.0, 0, 0], abs=1e-6)
+    g.add_pose(2, np.array([2.0, 0, 0]))
+    g.add_between(1, 2, np.array([1.0, 0, 0]), np.eye(3) * 1e-4)
+    assert g.update() is None  # and it goes on
+
+
+def test_bad_covariance_is_named():
+    g = PoseGraph()
+    g.add_pose(0, np.zeros(3))
+    with pytest.raises(ValueError, match="finite 3x3"):
+        g.add_prior(0, np.zeros(3), np.full((3, 3), np.nan))
