@@ -104,48 +104,43 @@ class OccupancyGrid:
         use = (hit | clear) & (w > 0)
         if not use.any():
             return
-        length = np.where(hit, ranges, max_range)[use]
+        length = np.where(hit, ranges, max_range)[use] / self.resolution  # in cells from here on
         hit, w = hit[use], w[use]
         world_angle = pose[2] + angles[use]
-        direction = np.stack([np.cos(world_angle), np.sin(world_angle)], axis=1)
-        origin = np.asarray(pose[:2], float)
-        ends = origin + direction * length[:, None]
+        d = np.stack([np.cos(world_angle), np.sin(world_angle)], axis=1)
+        if not self.fixed:
+            ends = pose[:2] + d * (length[:, None] * self.resolution)
+            self._grow_to(np.minimum(pose[:2], ends.min(0)) - self.resolution,
+                          np.maximum(pose[:2], ends.max(0)) + self.resolution)
+        o = (np.asarray(pose[:2], float) - self.origin) / self.resolution  # (col, row) coordinates
+        ends = o + d * length[:, None]
 
-        # Free space: samples every half cell up to half a cell before the end point.
-        step = 0.5 * self.resolution
-        n = int(np.ceil(length.max() / step))
-        s = np.arange(n) * step
-        inside = s[None, :] < (length[:, None] - 0.5 * self.resolution)
-        free_pts = origin + direction[:, None, :] * s[None, :, None]
-        free_pts, free_w = free_pts[inside], np.broadcast_to(w[:, None], inside.shape)[inside]
-        hit_pts, hit_w = ends[hit], w[hit]
+        # Free space: samples every half cell, up to half a cell before the end point.
+        s = np.arange(int(np.ceil(2 * length.max()))) * 0.5
+        keep = s[None, :] < (length[:, None] - 0.5)
+        free_c = np.floor(o[0] + d[:, 0:1] * s).astype(np.int64)[keep]
+        free_r = np.floor(o[1] + d[:, 1:2] * s).astype(np.int64)[keep]
+        free_w = np.broadcast_to(w[:, None], keep.shape)[keep]
+        hit_c, hit_r = np.floor(ends[hit]).astype(np.int64).T
+        self._apply(free_r, free_c, free_w, hit_r, hit_c, w[hit])
 
-        lo = np.minimum(origin, ends.min(0)) - self.resolution
-        hi = np.maximum(origin, ends.max(0)) + self.resolution
-        if self.fixed:
-            free_pts, free_w = self._inside(free_pts, free_w)
-            hit_pts, hit_w = self._inside(hit_pts, hit_w)
-        else:
-            self._grow_to(lo, hi)
-        self._apply(self.cells(free_pts), free_w, self.cells(hit_pts), hit_w)
-
-    def _inside(self, pts: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        rc = self.cells(pts)
-        ok = np.all((rc >= 0) & (rc < np.array(self.shape)), axis=1)
-        return pts[ok], w[ok]
-
-    def _apply(self, free_rc: np.ndarray, free_w: np.ndarray, hit_rc: np.ndarray, hit_w: np.ndarray) -> None:
+    def _apply(self, free_r: np.ndarray, free_c: np.ndarray, free_w: np.ndarray,
+               hit_r: np.ndarray, hit_c: np.ndarray, hit_w: np.ndarray) -> None:
         """Strongest update per cell, in a window around this scan; occupied wins over free."""
-        all_rc = np.concatenate([free_rc, hit_rc])
-        if len(all_rc) == 0:
+        h, w = self.shape
+        rows, cols = np.concatenate([free_r, hit_r]), np.concatenate([free_c, hit_c])
+        r0, c0 = max(rows.min(), 0), max(cols.min(), 0)
+        r1, c1 = min(rows.max() + 1, h), min(cols.max() + 1, w)
+        if r0 >= r1 or c0 >= c1:
             return
-        r0, c0 = all_rc.min(0)
-        r1, c1 = all_rc.max(0) + 1
         win = (r1 - r0, c1 - c0)
-        best_free = np.zeros(win[0] * win[1])
-        best_hit = np.zeros(win[0] * win[1])
-        np.maximum.at(best_free, (free_rc[:, 0] - r0) * win[1] + (free_rc[:, 1] - c0), free_w)
-        np.maximum.at(best_hit, (hit_rc[:, 0] - r0) * win[1] + (hit_rc[:, 1] - c0), hit_w)
+        best = []
+        for r, c, wt in ((free_r, free_c, free_w), (hit_r, hit_c, hit_w)):
+            ok = (r >= r0) & (r < r1) & (c >= c0) & (c < c1)  # only bites with fixed bounds
+            buf = np.zeros(win[0] * win[1])
+            np.maximum.at(buf, (r[ok] - r0) * win[1] + (c[ok] - c0), wt[ok])
+            best.append(buf)
+        best_free, best_hit = best
         update = np.where(best_hit > 0, self.l_occ * best_hit, self.l_free * best_free).reshape(win)
         view = self.logodds[r0:r1, c0:c1]
         np.clip(view + update, self.l_min, self.l_max, out=view)
