@@ -38,7 +38,7 @@ MATERIALS: tuple[Material, ...] = (
     Material("plaster", 0.95, 12.0, 0.05, 0.98),
     Material("foam_brick", 0.70, 25.0, 0.35, 0.85),  # the paper's room: light foam bricks
     Material("dark_foam", 0.60, 30.0, 0.40, 0.08),  # black foam: LiDAR loses most beams
-    Material("glass", 0.98, 6.0, 0.0, 0.0, lidar_transparent=True, glass_normal_deg=4.0),
+    Material("glass", 0.98, 6.0, 0.0, 0.9, lidar_transparent=True, glass_normal_deg=4.0),  # specular return only near normal
     Material("metal", 1.00, 5.0, 0.0, 0.95),
     Material("wood", 0.90, 15.0, 0.10, 0.95),
 )
