@@ -1,0 +1,148 @@
+"""The pyserial driver against the virtual array on real pseudo-terminals (fast delays, a second or so each)."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from egst_graph.config import ConfigError, RingConfig, build
+from egst_graph.driver import SPEED_OF_SOUND, A21Driver, DriverConfig
+from egst_graph.emulator import EmulatorConfig, StaticRanges, VirtualArray
+
+# Sensor k reads 1.0 + 0.25 k m, except: us_04 nothing heard, us_08 interference, us_12 too close.
+SCENE = tuple([1.0 + 0.25 * k for k in range(12)])
+SCENE = SCENE[:3] + (np.inf,) + SCENE[4:7] + (np.nan,) + SCENE[8:11] + (-np.inf,)
+FAST = dict(delay_scale=0.1)  # 1.5 .. 14 ms answers instead of 15 .. 140 ms
+
+
+def links(tmp_path, protocol):
+    if protocol == "a21-uart":
+        return [str(tmp_path / f"us{k + 1:02d}") for k in range(12)]
+    return [str(tmp_path / "rs485")]
+
+
+def same(a, b):
+    return np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
+
+
+@pytest.fixture(params=["a21-uart", "a21-modbus"])
+def protocol(request):
+    return request.param
+
+
+def test_readings_follow_spec_encoding_and_echo_time(tmp_path, protocol):
+    ports = links(tmp_path, protocol)
+    with VirtualArray(StaticRanges(SCENE), ports, EmulatorConfig(protocol=protocol, **FAST)):
+        with A21Driver(DriverConfig(protocol=protocol, ports=tuple(ports), timeout_s=0.1)) as drv:
+            t0 = time.time()
+            cycles = [drv.cycle() for _ in range(3)]
+            t1 = time.time()
+    for i, tf in enumerate(cycles):
+        assert tf.frame.index == i
+        assert same(tf.frame.ranges, SCENE)
+        assert len(tf.readings.stamps) == 12 and np.all(np.diff(tf.readings.stamps) >= 0)
+        assert tf.frame.stamp == tf.readings.stamps[-1]
+    stamps = np.concatenate([tf.readings.stamps for tf in cycles])
+    assert t0 < stamps.min() and stamps.max() < t1 + 2 * 5.0 / SPEED_OF_SOUND
+    assert drv.stats.checksum_errors == drv.stats.garbage_bytes == 0
+    assert all(s.readings == 3 and s.timeouts == 0 for s in drv.stats.sensors)
+
+
+def test_modbus_addresses_come_from_config(tmp_path):
+    ports = links(tmp_path, "a21-modbus")
+    addresses = tuple(range(21, 33))
+    emu = EmulatorConfig(protocol="a21-modbus", addresses=addresses, **FAST)
+    with VirtualArray(StaticRanges(SCENE), ports, emu):
+        ok = A21Driver(DriverConfig(protocol="a21-modbus", ports=tuple(ports), addresses=addresses, timeout_s=0.05))
+        wrong = A21Driver(DriverConfig(protocol="a21-modbus", ports=tuple(ports), timeout_s=0.02))
+        assert same(ok.cycle().frame.ranges, SCENE)
+        assert wrong.cycle() is None  # addresses 1..12 are not on this bus: every request times out
+        ok.close(), wrong.close()
+    assert sum(s.timeouts for s in wrong.stats.sensors) == 12
+
+
+def test_grouped_schedule_fires_group_mates_together(tmp_path):
+    ports = links(tmp_path, "a21-uart")
+    with VirtualArray(StaticRanges(SCENE), ports, EmulatorConfig(**FAST)):
+        with A21Driver(DriverConfig(ports=tuple(ports), schedule="grouped", timeout_s=0.1)) as drv:
+            tf = drv.cycle()
+    assert len(drv.groups) < 12 and sorted(sum(drv.groups, [])) == list(range(12))
+    ranges = np.where(np.isfinite(tf.readings.ranges), tf.readings.ranges, 5.0)
+    trigger = dict(zip(tf.readings.sensor.tolist(), tf.readings.stamps - 2 * np.maximum(ranges, 0) / SPEED_OF_SOUND))
+    for group in drv.groups:
+        t = [trigger[k] for k in group]
+        assert max(t) - min(t) < 0.005  # all of a group's triggers leave together
+    first = [min(trigger[k] for k in g) for g in drv.groups]
+    assert np.all(np.diff(first) > 0)  # and the groups follow one another
+
+
+def test_garbage_and_bad_checksums_are_counted_and_skipped(tmp_path, protocol):
+    ports = links(tmp_path, protocol)
+    emu = EmulatorConfig(protocol=protocol, garbage_prob=0.5, corrupt_prob=0.2, **FAST)
+    with VirtualArray(StaticRanges(SCENE), ports, emu, seed=3):
+        with A21Driver(DriverConfig(protocol=protocol, ports=tuple(ports), timeout_s=0.05)) as drv:
+            frames = [drv.cycle() for _ in range(8)]
+    assert all(f is not None for f in frames)
+    readings = np.concatenate([f.readings.ranges for f in frames])
+    sensors = np.concatenate([f.readings.sensor for f in frames])
+    assert same(readings, np.asarray(SCENE)[sensors])  # nothing wrong got through
+    assert drv.stats.checksum_errors > 0 and drv.stats.garbage_bytes > 0
+    assert sum(s.timeouts for s in drv.stats.sensors) > 0  # the corrupted answers were lost, not misread
+    assert same(frames[-1].frame.ranges, SCENE)
+
+
+def test_dead_sensor_is_marked_and_the_rest_keep_working(tmp_path, protocol):
+    ports = links(tmp_path, protocol)
+    emu = EmulatorConfig(protocol=protocol, dead_sensors=(5,), **FAST)
+    cfg = DriverConfig(protocol=protocol, ports=tuple(ports), timeout_s=0.05, dead_after=3, probe_every=4)
+    with VirtualArray(StaticRanges(SCENE), ports, emu) as va:
+        with A21Driver(cfg) as drv:
+            frames = [drv.cycle() for _ in range(12)]
+    assert drv.stats.summary()["dead_sensors"] == ["us_05"]
+    s = drv.stats.sensors[4]
+    assert s.dead and s.readings == 0
+    assert s.timeouts == 3 + 2  # three to be marked dead, then one probe every 4th cycle (cycles 4 and 8)
+    assert va.triggers[4] == s.timeouts
+    last = frames[-1].frame
+    assert np.isnan(last.ranges[4]) and last.stamps[4] == -np.inf  # never reported, as in a bag
+    others = np.arange(12) != 4
+    assert same(last.ranges[others], np.asarray(SCENE)[others])
+
+
+def test_port_vanishing_mid_run_is_survived(tmp_path, protocol):
+    ports = links(tmp_path, protocol)
+    cfg = DriverConfig(protocol=protocol, ports=tuple(ports), timeout_s=0.05, reconnect_s=0.1)
+    with VirtualArray(StaticRanges(SCENE), ports, EmulatorConfig(protocol=protocol, **FAST)) as va:
+        with A21Driver(cfg) as drv:
+            unplug = threading.Timer(0.4, va.drop_port, (0, 0.6))
+            unplug.start()
+            t0 = time.perf_counter()
+            got = [(time.perf_counter() - t0, tf) for tf in drv.frames(stop=lambda: time.perf_counter() - t0 > 2.0)]
+            unplug.join()
+    assert drv.stats.disconnects >= 1 and drv.stats.reconnects >= 1
+    after = [tf for t, tf in got if t > 1.3]
+    assert after and same(after[-1].frame.ranges, SCENE)
+    if protocol == "a21-uart":  # the other 11 ports never stopped: sensor 1 lost only some cycles
+        during = [tf for t, tf in got if 0.5 < t < 0.9]
+        assert during and all(0 not in tf.readings.sensor for tf in during)
+
+
+def test_missing_port_is_retried_not_fatal(tmp_path):
+    cfg = DriverConfig(protocol="a21-modbus", ports=(str(tmp_path / "nothing"),), timeout_s=0.01, reconnect_s=0.01)
+    with A21Driver(cfg) as drv:
+        assert drv.cycle() is None
+
+
+def test_config_errors_name_the_problem():
+    with pytest.raises(ConfigError, match="12 sensors need 12 ports, got 2"):
+        build(DriverConfig, {"protocol": "a21-uart", "ports": ["/dev/a", "/dev/b"]}, "live.yaml")
+    with pytest.raises(ConfigError, match="one bus"):
+        build(DriverConfig, {"protocol": "a21-modbus", "ports": ["/dev/a", "/dev/b"]}, "live.yaml")
+    with pytest.raises(ConfigError, match="distinct"):
+        build(DriverConfig, {"protocol": "a21-modbus", "addresses": [1] * 12}, "live.yaml")
+    with pytest.raises(ConfigError, match="timeout_s"):
+        build(DriverConfig, {"timeout_s": -1}, "live.yaml")
+    with pytest.raises(ValueError, match="no serial port"):
+        A21Driver(DriverConfig())
+    assert build(DriverConfig, {"ring": RingConfig(n_sensors=4).model_dump(), "ports": ["a"] * 4}).ring.n_sensors == 4
