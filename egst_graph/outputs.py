@@ -18,7 +18,7 @@ import os
 import shutil
 import tempfile
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -146,16 +146,17 @@ class StageTimer:
     ``summary()`` gives ms per frame (median, p95, max) of each stage, as run.json reports them.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, clock: Callable[[], float] = time.perf_counter) -> None:
+        self.clock = clock  # seconds; replaceable so that tests can drive it
         self.samples: dict[str, list[float]] = {}
 
     @contextmanager
     def stage(self, name: str) -> Iterator[None]:
-        start = time.perf_counter()
+        start = self.clock()
         try:
             yield
         finally:
-            self.samples.setdefault(name, []).append((time.perf_counter() - start) * 1e3)
+            self.samples.setdefault(name, []).append((self.clock() - start) * 1e3)
 
     def summary(self) -> dict[str, dict[str, float]]:
         out = {}
