@@ -1,0 +1,295 @@
+"""The front-end network: a transformer scan generator and a CNN pose head with covariance.
+
+One frame's path through it (batch axis first everywhere):
+
+1. :func:`reading_features`: every reading of the K-frame window becomes a token, in the
+   coordinates of the *predicted* current pose (the frame before, moved on by the last known
+   motion: constant velocity). Its features say where the sensor was, which way it looked,
+   what it answered (one-hot state, range, echo point) and how old the answer is.
+2. :class:`ScanGenerator`: self-attention over the tokens, then beam queries (one per
+   ``beams_per_query`` beams, encoded by their angle) cross-attend to them and emit, per beam,
+   the probability that something is within range and a *distribution* over its range (bins).
+   A distribution, not a mean: regressing a many-valued answer with MSE gives blobs
+   (FEASIBILITY), the mode of a distribution keeps corners and boxes.
+3. :class:`PoseHead`: a circular 1-D CNN over the previous and current generated scans plus an
+   MLP over the raw (K+1)-frame window and the known motions gives the motion since the
+   previous frame and a full 3x3 covariance (Cholesky factor) in Pose2 tangent order (x, y, yaw).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from pydantic import Field
+from torch import nn
+
+from egst_graph.config import _Section
+from egst_graph.frames import SCAN_BEAMS, RingGeometry
+from frontend.window import MAX_AGE, N_STATES
+
+
+class ModelConfig(_Section):
+    """Size and shape of the network (the checkpoint stores it, so a model rebuilds itself)."""
+
+    window: int = Field(3, ge=2, le=16, description="K: frames the scan generator sees (paper: 3)")
+    d_model: int = Field(64, ge=8, le=512)
+    heads: int = Field(4, ge=1, le=16)
+    encoder_layers: int = Field(2, ge=1, le=8)
+    decoder_layers: int = Field(2, ge=1, le=8)
+    beams_per_query: int = Field(4, ge=1, le=60, description="beams decoded from one query token")
+    range_bins: int = Field(50, ge=4, le=500, description="bins of the per-beam range distribution")
+    pose_channels: int = Field(32, ge=4, le=256)
+    pose_hidden: int = Field(128, ge=8, le=1024)
+    pose_scale_xy: float = Field(0.1, gt=0.0, description="m; normalises translations inside the net")
+    pose_scale_yaw: float = Field(0.1, gt=0.0, description="rad; normalises yaw inside the net")
+
+
+# ---------------------------------------------------------------------------------------------
+# SE(2) on tensors (same conventions as egst_graph.se2)
+
+
+def se2_compose(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    c, s = torch.cos(a[..., 2]), torch.sin(a[..., 2])
+    x = a[..., 0] + c * b[..., 0] - s * b[..., 1]
+    y = a[..., 1] + s * b[..., 0] + c * b[..., 1]
+    return torch.stack([x, y, a[..., 2] + b[..., 2]], dim=-1)
+
+
+def se2_inverse(a: torch.Tensor) -> torch.Tensor:
+    c, s = torch.cos(a[..., 2]), torch.sin(a[..., 2])
+    x = -c * a[..., 0] - s * a[..., 1]
+    y = s * a[..., 0] - c * a[..., 1]
+    return torch.stack([x, y, -a[..., 2]], dim=-1)
+
+
+def frame_poses(motion: torch.Tensor, k: int) -> torch.Tensor:
+    """Poses ``(B, k, 3)`` of a k-frame window in its predicted current frame.
+
+    ``motion (B, k - 2, 3)`` holds the known motions between frames 0..k-2. The current frame's
+    own motion is not known yet; it is predicted as the last known one (constant velocity), so
+    the reference is where the robot probably is now.
+    """
+    b = motion.shape[0]
+    zero = motion.new_zeros(b, 3)
+    guess = motion[:, -1] if motion.shape[1] else zero
+    poses = [se2_inverse(guess)]  # frame k-2 in the predicted current frame
+    for i in range(k - 3, -1, -1):
+        poses.insert(0, se2_compose(poses[0], se2_inverse(motion[:, i])))
+    poses.append(zero)  # frame k-1 is the reference itself
+    return torch.stack(poses, dim=1)
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def reading_features(state: torch.Tensor, rng: torch.Tensor, age: torch.Tensor, motion: torch.Tensor,
+                     mounts: torch.Tensor, max_range: float) -> torch.Tensor:
+    """Token features ``(B, k * N, 14)`` of a k-frame window (see module docstring)."""
+    b, k, n = state.shape
+    poses = frame_poses(motion, k)  # (B, k, 3)
+    sensor = se2_compose(poses[:, :, None, :], mounts[None, None])  # (B, k, N, 3)
+    cos, sin = torch.cos(sensor[..., 2]), torch.sin(sensor[..., 2])
+    onehot = F.one_hot(state.long(), N_STATES).to(rng.dtype)
+    echo_x = (sensor[..., 0] + rng * cos) * onehot[..., 0]
+    echo_y = (sensor[..., 1] + rng * sin) * onehot[..., 0]
+    lag = (k - 1 - torch.arange(k, device=state.device, dtype=rng.dtype)) / k
+    feats = torch.cat([
+        sensor[..., :2] / max_range, cos[..., None], sin[..., None], onehot,
+        (rng / max_range)[..., None], (echo_x / max_range)[..., None], (echo_y / max_range)[..., None],
+        (age / MAX_AGE)[..., None], lag[None, :, None, None].expand(b, k, n, 1),
+    ], dim=-1)
+    return feats.reshape(b, k * n, -1)
+
+
+N_FEATURES = 14
+
+
+class CrossBlock(nn.Module):
+    """Queries attend to the encoded readings, then an MLP (pre-norm, residual)."""
+
+    def __init__(self, d: int, heads: int) -> None:
+        super().__init__()
+        self.norm_q, self.norm_kv, self.norm_mlp = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
+        self.attn = nn.MultiheadAttention(d, heads, batch_first=True)
+        self.mlp = nn.Sequential(nn.Linear(d, 2 * d), nn.GELU(), nn.Linear(2 * d, d))
+
+    def forward(self, q: torch.Tensor, kv: torch.Tensor) -> torch.Tensor:
+        kv = self.norm_kv(kv)
+        q = q + self.attn(self.norm_q(q), kv, kv, need_weights=False)[0]
+        return q + self.mlp(self.norm_mlp(q))
+
+
+@dataclass
+class ScanOutput:
+    hit_logit: torch.Tensor  # (B, 720): "something within range" logit
+    range_logits: torch.Tensor  # (B, 720, R): distribution of the range given a hit
+    bin_centres: torch.Tensor  # (R,) m
+
+    @property
+    def confidence(self) -> torch.Tensor:
+        return torch.sigmoid(self.hit_logit)
+
+    def mean_range(self) -> torch.Tensor:
+        """Expected range given a hit (differentiable; what the paper's losses see)."""
+        return (torch.softmax(self.range_logits, -1) * self.bin_centres).sum(-1)
+
+    def mode_range(self) -> torch.Tensor:
+        """The most likely range, refined by the mean over the peak bin and its neighbours.
+
+        This is the point estimate the scan reports: it stays on one surface where the
+        distribution has two (a box in front of a wall), where the mean would fall between them.
+        """
+        p = torch.softmax(self.range_logits, -1)
+        peak = p.argmax(-1, keepdim=True)
+        idx = torch.arange(p.shape[-1], device=p.device)
+        near = ((idx - peak).abs() <= 1).to(p.dtype)
+        w = p * near
+        return (w * self.bin_centres).sum(-1) / w.sum(-1).clamp_min(1e-12)
+
+
+class ScanGenerator(nn.Module):
+    def __init__(self, cfg: ModelConfig, geometry: RingGeometry) -> None:
+        super().__init__()
+        if SCAN_BEAMS % cfg.beams_per_query:
+            raise ValueError(f"beams_per_query {cfg.beams_per_query} does not divide {SCAN_BEAMS} beams")
+        self.cfg = cfg
+        self.max_range = float(geometry.max_range)
+        self.register_buffer("mounts", torch.tensor(geometry.mounts, dtype=torch.float32))
+        d = cfg.d_model
+        self.embed = nn.Linear(N_FEATURES, d)
+        layer = nn.TransformerEncoderLayer(d, cfg.heads, 2 * d, dropout=0.0, activation="gelu",
+                                           batch_first=True, norm_first=True)
+        self.encoder = nn.TransformerEncoder(layer, cfg.encoder_layers, enable_nested_tensor=False)
+        n_q = SCAN_BEAMS // cfg.beams_per_query
+        # Query j covers beams j*bpq .. j*bpq+bpq-1 (SPEC layout); encode the angle of its centre.
+        theta = -math.pi + (torch.arange(n_q) * cfg.beams_per_query + (cfg.beams_per_query - 1) / 2) \
+            * (2 * math.pi / SCAN_BEAMS)
+        harmonics = torch.arange(1, 5, dtype=torch.float32)
+        self.register_buffer("query_fourier", torch.cat(
+            [torch.cos(theta[:, None] * harmonics), torch.sin(theta[:, None] * harmonics)], dim=1))
+        self.query_embed = nn.Linear(8, d)
+        self.decoder = nn.ModuleList(CrossBlock(d, cfg.heads) for _ in range(cfg.decoder_layers))
+        # Neighbouring queries see each other: walls and corners span several of them.
+        self.smooth = nn.Conv1d(d, d, 5, padding=2, padding_mode="circular")
+        self.norm_out = nn.LayerNorm(d)
+        self.head = nn.Linear(d, cfg.beams_per_query * (1 + cfg.range_bins))
+        edges = torch.linspace(0.0, self.max_range, cfg.range_bins + 1)
+        self.register_buffer("bin_centres", 0.5 * (edges[1:] + edges[:-1]))
+
+    def forward(self, state: torch.Tensor, rng: torch.Tensor, age: torch.Tensor,
+                motion: torch.Tensor) -> ScanOutput:
+        """``state/rng/age (B, K, N)``, ``motion (B, K - 2, 3)`` (motions between frames 0..K-2)."""
+        tokens = self.encoder(self.embed(reading_features(state, rng, age, motion, self.mounts,
+                                                          self.max_range)))
+        b = tokens.shape[0]
+        q = self.query_embed(self.query_fourier).expand(b, -1, -1)
+        for block in self.decoder:
+            q = block(q, tokens)
+        q = q + self.smooth(q.transpose(1, 2)).transpose(1, 2)
+        out = self.head(self.norm_out(q)).reshape(b, SCAN_BEAMS, 1 + self.cfg.range_bins)
+        return ScanOutput(out[..., 0], out[..., 1:], self.bin_centres)
+
+
+@dataclass
+class PoseOutput:
+    mean: torch.Tensor  # (B, 3) x, y (m), yaw (rad)
+    chol: torch.Tensor  # (B, 3, 3) lower-triangular, in the net's normalised units
+    scale: torch.Tensor  # (3,) the normalisation
+
+    def covariance(self, temperature: float = 1.0) -> torch.Tensor:
+        """(B, 3, 3) covariance in metres / radians, scaled by the calibration temperature."""
+        s = torch.diag_embed(self.scale.expand_as(self.mean))
+        return temperature * s @ self.chol @ self.chol.transpose(-1, -2) @ s
+
+
+class PoseHead(nn.Module):
+    SCAN_POOL = 4  # 720 beams -> 180 cells of 2 deg before the CNN
+
+    def __init__(self, cfg: ModelConfig, geometry: RingGeometry) -> None:
+        super().__init__()
+        self.max_range = float(geometry.max_range)
+        c = cfg.pose_channels
+        conv = dict(padding=2, padding_mode="circular")
+        self.cnn = nn.Sequential(  # 180 -> 90 -> 45 -> 15 cells around the robot
+            nn.Conv1d(4, c, 5, **conv), nn.GELU(),
+            nn.Conv1d(c, c, 5, stride=2, **conv), nn.GELU(),
+            nn.Conv1d(c, 2 * c, 5, stride=2, **conv), nn.GELU(),
+            nn.Conv1d(2 * c, 2 * c, 5, stride=3, **conv), nn.GELU(),
+        )
+        n_cells = SCAN_BEAMS // self.SCAN_POOL // 12
+        w, n = cfg.window + 1, geometry.n_sensors
+        n_in = 2 * c * n_cells + w * n * (N_STATES + 2) + (cfg.window - 1) * 3
+        h = cfg.pose_hidden
+        self.mlp = nn.Sequential(nn.Linear(n_in, h), nn.GELU(), nn.Linear(h, h), nn.GELU(), nn.Linear(h, 9))
+        self.register_buffer("scale", torch.tensor([cfg.pose_scale_xy, cfg.pose_scale_xy, cfg.pose_scale_yaw]))
+        self.register_buffer("tril", torch.tril_indices(3, 3, -1))
+
+    def forward(self, prev: ScanOutput, cur: ScanOutput, state: torch.Tensor, rng: torch.Tensor,
+                age: torch.Tensor, motion: torch.Tensor) -> PoseOutput:
+        """Scans of frames K-1 and K, the raw ``(B, K+1, N)`` window, known motions ``(B, K-1, 3)``."""
+        # The scans are inputs here, not something the pose loss may reshape.
+        scans = torch.stack([prev.mean_range().detach() / self.max_range, prev.confidence.detach(),
+                             cur.mean_range().detach() / self.max_range, cur.confidence.detach()], dim=1)
+        scans = F.avg_pool1d(scans, self.SCAN_POOL)
+        onehot = F.one_hot(state.long(), N_STATES).to(rng.dtype)
+        window = torch.cat([onehot, (rng / self.max_range)[..., None], (age / MAX_AGE)[..., None]], -1)
+        x = torch.cat([self.cnn(scans).flatten(1), window.flatten(1), (motion / self.scale).flatten(1)], 1)
+        out = self.mlp(x)
+        b = out.shape[0]
+        chol = torch.diag_embed(torch.exp(out[:, 3:6].clamp(-7.0, 3.0)))
+        chol = chol.index_put((torch.arange(b, device=out.device)[:, None], self.tril[0][None], self.tril[1][None]),
+                              out[:, 6:9])
+        return PoseOutput(out[:, :3] * self.scale, chol, self.scale)
+
+
+@dataclass
+class FrontendOutput:
+    prev: ScanOutput  # scan of frame K-1 (the previous frame)
+    cur: ScanOutput  # scan of frame K (the current one)
+    pose: PoseOutput  # motion from frame K-1 to frame K
+
+
+class FrontendNet(nn.Module):
+    """Both networks on a (K+1)-frame window: two scans (previous, current) and the motion between.
+
+    Inputs everywhere: ``state/rng/age (B, K+1, N)`` oldest frame first and ``motion (B, K-1, 3)``,
+    the known motions between frames 0..K-1 (the motion into frame K is what the pose head
+    estimates).
+    """
+
+    def __init__(self, cfg: ModelConfig, geometry: RingGeometry) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.generator = ScanGenerator(cfg, geometry)
+        self.pose_head = PoseHead(cfg, geometry)
+
+    def forward(self, state: torch.Tensor, rng: torch.Tensor, age: torch.Tensor,
+                motion: torch.Tensor) -> FrontendOutput:
+        """Training: both scans are generated (one batched call) and both are supervised."""
+        k, b = self.cfg.window, state.shape[0]
+        both = [torch.cat([x[:, :k], x[:, 1:]], 0) for x in (state, rng, age)]
+        scans = self.generator(*both, torch.cat([motion[:, :k - 2], motion[:, 1:]], 0))
+        prev = ScanOutput(scans.hit_logit[:b], scans.range_logits[:b], scans.bin_centres)
+        cur = ScanOutput(scans.hit_logit[b:], scans.range_logits[b:], scans.bin_centres)
+        return FrontendOutput(prev, cur, self.pose_head(prev, cur, state, rng, age, motion))
+
+    def step(self, state: torch.Tensor, rng: torch.Tensor, age: torch.Tensor, motion: torch.Tensor,
+             prev: ScanOutput | None) -> FrontendOutput:
+        """Inference: the previous scan is the one generated at the previous step (the same
+        window and motions, so the same numbers), so only the current scan is generated."""
+        k = self.cfg.window
+        cur = self.generator(state[:, 1:], rng[:, 1:], age[:, 1:], motion[:, 1:])
+        if prev is None:
+            prev = self.generator(state[:, :k], rng[:, :k], age[:, :k], motion[:, :k - 2])
+        return FrontendOutput(prev, cur, self.pose_head(prev, cur, state, rng, age, motion))
+
+
+def paper_pose_form(rel_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The paper's output form of a planar motion: translation (3,) and a proper rotation (3, 3)."""
+    x, y, yaw = np.asarray(rel_pose, float)
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([x, y, 0.0]), np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])

@@ -1,0 +1,270 @@
+"""Training the front end: ``egst train --config configs/train_default.yaml --out runs/NAME``.
+
+Seeded and reproducible (same config, same numbers on the same machine), CPU or CUDA, and the
+same code runs under ``torchrun --nproc_per_node N`` with DistributedDataParallel (gloo on CPU,
+NCCL on GPUs). Every epoch writes ``last.safetensors`` + ``last.json`` and the optimiser state
+``train_state.pt``, so ``--resume`` continues where a run stopped. At the end the covariance is
+calibrated on the validation worlds (closed loop, as it will run) and ``model.safetensors`` +
+``model.json`` hold the result.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from pydantic import Field
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from egst_graph.config import RingConfig, _Section, load
+from egst_graph.frames import RingGeometry, scan_angles
+from frontend.calibrate import calibrate
+from frontend.checkpoint import load_training_state, save_model, save_training_state
+from frontend.data import DataConfig, FrameData, WindowDataset, build_split
+from frontend.losses import LossConfig, pose_loss, scan_loss
+from frontend.model import FrontendNet, ModelConfig, ScanOutput
+
+
+class TrainConfig(_Section):
+    seed: int = Field(0, ge=0)
+    epochs: int = Field(6, ge=1, le=10_000)
+    batch_size: int = Field(64, ge=1, le=65_536, description="per process")
+    lr: float = Field(2e-3, gt=0.0, le=1.0)
+    weight_decay: float = Field(1e-4, ge=0.0, le=1.0)
+    warmup_steps: int = Field(100, ge=0)
+    grad_clip: float = Field(1.0, gt=0.0)
+    threads: int = Field(2, ge=1, le=256, description="CPU threads per process")
+    device: str = Field("auto", description="auto (CUDA when present), cpu, cuda")
+    motion_noise: tuple[float, float, float] = Field(
+        (0.03, 0.03, 0.02), description="1-sigma (m, m, rad) added to the fed-back motions, as the pose head errs")
+    rotate: bool = Field(True, description="12-fold rotational symmetry augmentation")
+    val_windows: int = Field(2048, ge=1, description="validation windows for the per-epoch loss")
+    ring: RingConfig = RingConfig()
+    data: DataConfig = DataConfig()
+    model: ModelConfig = ModelConfig()
+    loss: LossConfig = LossConfig()
+
+
+def load_config(path: str | Path) -> TrainConfig:
+    return load(TrainConfig, path)
+
+
+class _Dist:
+    """Rank and size when launched by torchrun (env RANK / WORLD_SIZE), else a single process."""
+
+    def __init__(self, device: torch.device) -> None:
+        self.size = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        self.local = int(os.environ.get("LOCAL_RANK", "0"))
+        if self.size > 1 and not dist.is_initialized():
+            dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    def barrier(self) -> None:
+        if self.size > 1:
+            dist.barrier()
+
+    def mean(self, value: float) -> float:
+        if self.size == 1:
+            return value
+        t = torch.tensor([value], dtype=torch.float64)
+        dist.all_reduce(t)
+        return float(t) / self.size
+
+    def close(self) -> None:
+        if self.size > 1 and dist.is_initialized():
+            dist.destroy_process_group()
+
+
+def pick_device(name: str, local_rank: int = 0) -> torch.device:
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError("device 'cuda' asked for, but no CUDA device is available")
+        return torch.device("cuda", local_rank % torch.cuda.device_count())
+    if name != "cpu":
+        raise ValueError(f"device {name!r}: expected auto, cpu or cuda")
+    return torch.device("cpu")
+
+
+def losses_of(net: torch.nn.Module, batch: dict[str, torch.Tensor], angles: torch.Tensor, max_range: float,
+              cfg: LossConfig) -> dict[str, torch.Tensor]:
+    """All losses of one batch: both generated scans (the previous one where it exists) and the pose."""
+    out = net(batch["state"], batch["range"], batch["age"], batch["motion"])
+    valid = batch["valid"]
+    cur = scan_loss(out.cur, batch["scan_cur"], angles, max_range, cfg)
+    losses = {k: v for k, v in cur.items()}
+    if valid.any():
+        prev = ScanOutput(out.prev.hit_logit[valid], out.prev.range_logits[valid], out.prev.bin_centres)
+        for k, v in scan_loss(prev, batch["scan_prev"][valid], angles, max_range, cfg).items():
+            losses[k] = 0.5 * (losses[k] + v)
+    losses.update(pose_loss(out.pose, batch["target"], valid, cfg))
+    losses["total"] = losses["scan"] + losses["pose"]
+    return losses
+
+
+def _lr_factor(step: int, warmup: int, total: int) -> float:
+    if step < warmup:
+        return (step + 1) / warmup
+    progress = (step - warmup) / max(1, total - warmup)
+    return 0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress)))
+
+
+def _to(batch: dict[str, torch.Tensor], device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+def train(cfg: TrainConfig, out: str | Path, resume: bool = False, data: tuple[FrameData, FrameData] | None = None,
+          log: Callable[[str], None] = print, progress: bool = True) -> dict[str, Any]:
+    """Train, checkpoint every epoch, calibrate; returns the final model's meta (rank 0)."""
+    out = Path(out)
+    device = pick_device(cfg.device, int(os.environ.get("LOCAL_RANK", "0")))
+    world = _Dist(device)
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    geometry = RingGeometry.from_config(cfg.ring)
+    t_start = time.time()
+
+    if data is None:  # rank 0 generates (or finds in the cache); the others then read the cache
+        if world.main:
+            train_data, val_data = build_split(cfg.data, "train", log), build_split(cfg.data, "val", log)
+        world.barrier()
+        if not world.main:
+            train_data, val_data = build_split(cfg.data, "train", log), build_split(cfg.data, "val", log)
+    else:
+        train_data, val_data = data
+    if train_data.state.shape[1] != geometry.n_sensors:
+        raise ValueError(f"data has {train_data.state.shape[1]} sensors, config ring has {geometry.n_sensors}")
+    t_data = time.time() - t_start
+
+    k = cfg.model.window
+    train_ds = WindowDataset(train_data, k, cfg.motion_noise, cfg.rotate, cfg.seed)
+    val_ds = WindowDataset(val_data, k, cfg.motion_noise, False, cfg.seed + 1)
+    sampler = torch.utils.data.DistributedSampler(train_ds, world.size, world.rank, shuffle=True, seed=cfg.seed)
+    loader = torch.utils.data.DataLoader(train_ds, cfg.batch_size, sampler=sampler, drop_last=True)
+    val_idx = np.random.default_rng(cfg.seed).permutation(len(val_ds))[:cfg.val_windows]
+    val_loader = torch.utils.data.DataLoader(torch.utils.data.Subset(val_ds, val_idx.tolist()), 256)
+
+    net = FrontendNet(cfg.model, geometry).to(device)
+    model: torch.nn.Module = net
+    if world.size > 1:
+        model = torch.nn.parallel.DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    total_steps = cfg.epochs * len(loader)
+    if total_steps == 0:
+        raise ValueError(f"{len(train_ds)} training windows are fewer than one batch of {cfg.batch_size} per process")
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _lr_factor(s, cfg.warmup_steps, total_steps))
+    angles = torch.tensor(scan_angles(), dtype=torch.float32, device=device)
+    max_range = geometry.max_range
+
+    first_epoch, history = 0, []
+    if resume:
+        from safetensors.torch import load_file
+
+        state = load_training_state(out / "train_state.pt")
+        net.load_state_dict(load_file(str(out / "last.safetensors")))
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        first_epoch, history = int(state["epoch"]) + 1, json.loads(state["history"])
+        log(f"resuming {out} after epoch {first_epoch}")
+    meta_base = {"config": cfg.model_dump(mode="json"),
+                 "data": {"train_frames": len(train_data), "val_frames": len(val_data),
+                          "train_recordings": len(train_data.meta), "val_recordings": len(val_data.meta),
+                          "worlds": list(cfg.data.worlds)}}
+
+    columns = [TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
+               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
+    bar = Progress(*columns, disable=not (progress and world.main))
+    with bar:
+        task = bar.add_task("train", total=total_steps, completed=first_epoch * len(loader), info="")
+        for epoch in range(first_epoch, cfg.epochs):
+            sampler.set_epoch(epoch)
+            train_ds.set_epoch(epoch)
+            model.train()
+            sums: dict[str, float] = {}
+            t0, seen = time.time(), 0
+            for i, batch in enumerate(loader):
+                losses = losses_of(model, _to(batch, device), angles, max_range, cfg.loss)
+                opt.zero_grad(set_to_none=True)
+                losses["total"].backward()
+                torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)
+                opt.step()
+                sched.step()
+                for name, v in losses.items():
+                    sums[name] = sums.get(name, 0.0) + float(v.detach())
+                seen += len(batch["target"]) * world.size
+                rate = seen / max(time.time() - t0, 1e-9)
+                bar.update(task, advance=1, description=f"epoch {epoch + 1}/{cfg.epochs}",
+                           info=f"loss {sums['total'] / (i + 1):.3f} (scan {sums['scan'] / (i + 1):.3f}, "
+                                f"pose {sums['pose'] / (i + 1):.3f})  {rate:.0f} windows/s")
+            train_loss = {name: world.mean(v / len(loader)) for name, v in sums.items()}
+            val_loss = evaluate_loss(net, val_loader, angles, max_range, cfg.loss, device)
+            history.append({"epoch": epoch + 1, "train": train_loss, "val": val_loss,
+                            "seconds": time.time() - t0, "windows_per_s": seen / max(time.time() - t0, 1e-9)})
+            if world.main:
+                save_model(out / "last", net, geometry, {**meta_base, "history": history})
+                save_training_state(out / "train_state.pt", {
+                    "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "epoch": epoch,
+                    "history": json.dumps(history)})
+                log(f"epoch {epoch + 1}: train {train_loss['total']:.4f}  val {val_loss['total']:.4f} "
+                    f"(scan {val_loss['scan']:.4f}, pose nll {val_loss['nll']:.3f})")
+            world.barrier()
+
+    result: dict[str, Any] = {}
+    if world.main:
+        net_cpu = FrontendNet(cfg.model, geometry)
+        net_cpu.load_state_dict({k: v.cpu() for k, v in net.state_dict().items()})
+        calibration = calibrate(net_cpu, val_data)
+        log(f"calibration on {len(val_data.meta)} validation recordings: temperature "
+            f"{calibration['temperature']:.3f}, NEES {calibration['nees_calibrated']:.2f}")
+        result = {**meta_base, "history": history, "calibration": calibration,
+                  "training": {"seconds": time.time() - t_start, "data_seconds": t_data, "steps": total_steps,
+                               "processes": world.size, "device": str(device), "torch": torch.__version__,
+                               "machine": platform.processor() or platform.machine()}}
+        save_model(out / "model", net_cpu, geometry, result)
+        log(f"wrote {out / 'model.safetensors'} ({time.time() - t_start:.0f} s)")
+    world.barrier()
+    world.close()
+    return result
+
+
+@torch.no_grad()
+def evaluate_loss(net: FrontendNet, loader, angles: torch.Tensor, max_range: float, cfg: LossConfig,
+                  device: torch.device) -> dict[str, float]:
+    net.eval()
+    sums: dict[str, float] = {}
+    n = 0
+    for batch in loader:
+        b = len(batch["target"])
+        for name, v in losses_of(net, _to(batch, device), angles, max_range, cfg).items():
+            sums[name] = sums.get(name, 0.0) + float(v) * b
+        n += b
+    return {name: v / max(n, 1) for name, v in sums.items()}
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m frontend.train --config C --out D [--resume]`` (what torchrun launches)."""
+    import argparse
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--config", required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--resume", action="store_true")
+    a = p.parse_args(argv)
+    train(load_config(a.config), a.out, a.resume)
+
+
+if __name__ == "__main__":
+    main()

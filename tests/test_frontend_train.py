@@ -1,0 +1,139 @@
+"""Training, checkpoints, inference and DDP on a tiny model and a few toy recordings (seconds)."""
+
+import json
+import os
+import socket
+
+import numpy as np
+import pytest
+import torch
+import torch.multiprocessing as mp
+
+from egst_graph.config import RingConfig
+from egst_graph.frames import RingGeometry
+from frontend.checkpoint import GeometryMismatch, ModelFileError, load_model, save_model
+from frontend.data import FrameData, frames_from_recording
+from frontend.inference import FrontEnd, rollout
+from frontend.model import FrontendNet
+from frontend.synthetic import toy_recording
+from frontend.train import TrainConfig, train
+
+TINY = {"epochs": 3, "batch_size": 16, "threads": 1, "warmup_steps": 2, "lr": 3e-3, "val_windows": 64,
+        "model": {"d_model": 16, "heads": 2, "encoder_layers": 1, "decoder_layers": 1, "pose_channels": 8,
+                  "pose_hidden": 32, "beams_per_query": 8}}
+
+
+def toy_data(seeds, duration=15.0) -> FrameData:
+    return FrameData.concat(frames_from_recording(*toy_recording(s, duration), 5.0, {"world": "toy", "seed": s})
+                            for s in seeds)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    torch.manual_seed(0)
+    meta = train(TrainConfig.model_validate(TINY), out, data=(toy_data([0, 1]), toy_data([7])), progress=False,
+                 log=lambda s: None)
+    return out, meta
+
+
+def test_tiny_model_trains_and_its_loss_falls(trained):
+    out, meta = trained
+    losses = [h["train"]["total"] for h in meta["history"]]
+    assert losses[-1] < losses[0] - 0.3
+    for name in ("model.safetensors", "model.json", "last.safetensors", "train_state.pt"):
+        assert (out / name).is_file()
+    cal = meta["calibration"]
+    assert cal["temperature"] > 0 and cal["nees_calibrated"] == pytest.approx(3.0)
+
+
+class Crash(Exception):
+    pass
+
+
+def crash_after_epoch_2(line: str) -> None:
+    if line.startswith("epoch 2:"):
+        raise Crash  # checkpoints of epoch 2 are written before its log line
+
+
+def test_training_is_reproducible_and_resumes_after_a_crash(trained, tmp_path):
+    _, meta = trained
+    cfg = TrainConfig.model_validate(TINY)
+    data = (toy_data([0, 1]), toy_data([7]))
+    with pytest.raises(Crash):
+        train(cfg, tmp_path, data=data, progress=False, log=crash_after_epoch_2)
+    resumed = train(cfg, tmp_path, resume=True, data=data, progress=False, log=lambda s: None)
+    assert [h["train"]["total"] for h in resumed["history"]] == pytest.approx(
+        [h["train"]["total"] for h in meta["history"]], rel=1e-5)
+
+
+def test_checkpoint_round_trip_gives_the_same_network(trained, tmp_path):
+    out, _ = trained
+    net, geometry, meta = load_model(out / "model")
+    save_model(tmp_path / "copy", net, geometry, {"calibration": meta["calibration"]})
+    net2, geometry2, _ = load_model(tmp_path / "copy.safetensors")
+    assert geometry.mismatch(geometry2) is None
+    x = (torch.randint(0, 5, (2, 4, 12)), torch.rand(2, 4, 12) * 5, torch.rand(2, 4, 12), torch.zeros(2, 2, 3))
+    a, b = net(*x), net2(*x)
+    assert torch.equal(a.pose.mean, b.pose.mean) and torch.equal(a.cur.range_logits, b.cur.range_logits)
+
+
+def test_bad_model_files_give_clear_errors(trained, tmp_path):
+    out, _ = trained
+    with pytest.raises(ModelFileError, match="no such model file"):
+        load_model(tmp_path / "absent")
+    (tmp_path / "m.json").write_text((out / "model.json").read_text())
+    (tmp_path / "m.safetensors").write_bytes(b"not a tensor file")
+    with pytest.raises(ModelFileError, match="not a readable safetensors"):
+        load_model(tmp_path / "m")
+    meta = json.loads((out / "model.json").read_text())
+    meta["model"]["d_model"] = 24
+    (tmp_path / "m.json").write_text(json.dumps(meta))
+    (tmp_path / "m.safetensors").write_bytes((out / "model.safetensors").read_bytes())
+    with pytest.raises(ModelFileError, match="do not fit"):
+        load_model(tmp_path / "m")
+
+
+def test_geometry_mismatch_is_refused_with_a_clear_message(trained):
+    front = FrontEnd.load(trained[0] / "model")
+    front.check_geometry(RingGeometry.from_config(RingConfig()), "same.bag")  # no error
+    with pytest.raises(GeometryMismatch, match="8 sensors, expected 12"):
+        front.check_geometry(RingGeometry.from_config(RingConfig(n_sensors=8)), "other.bag")
+    with pytest.raises(GeometryMismatch, match="us_01 mounted at"):
+        front.check_geometry(RingGeometry.from_config(RingConfig(radius=0.25)), "wide.bag")
+
+
+def test_frontend_steps_frame_by_frame_like_the_batched_rollout(trained):
+    front = FrontEnd.load(trained[0] / "model")
+    rec, truth = toy_recording(11, 8.0)
+    steps = [front.step(f) for f in rec.frames()]
+    assert all(s.scan.shape == (720,) and s.rel_cov.shape == (3, 3) for s in steps)
+    assert np.all(steps[0].rel_pose == 0)
+    assert all(np.all((s.confidence >= 0) & (s.confidence <= 1)) for s in steps)
+    assert all(np.all(np.isinf(s.scan) | ((s.scan > 0) & (s.scan <= 5.0))) for s in steps)
+    batched = rollout(front.net, frames_from_recording(rec, truth, 5.0, {}))
+    assert np.allclose([s.rel_pose for s in steps], batched.rel_pose, atol=1e-5)
+    assert np.allclose(steps[-1].rel_cov, front.temperature * batched.rel_cov[-1], rtol=1e-4, atol=1e-9)
+    front.reset()
+    assert np.allclose(front.step(rec.frames()[0]).scan, steps[0].scan, equal_nan=True)
+
+
+def _ddp_worker(rank: int, port: int, out: str, data) -> None:
+    os.environ.update(RANK=str(rank), WORLD_SIZE="2", LOCAL_RANK=str(rank), MASTER_ADDR="127.0.0.1",
+                      MASTER_PORT=str(port))
+    train(TrainConfig.model_validate({**TINY, "epochs": 1, "device": "cpu"}), out, data=data, progress=False,
+          log=lambda s: None)
+
+
+@pytest.mark.timeout(120)
+def test_ddp_with_two_processes_on_gloo(tmp_path):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    mp.start_processes(_ddp_worker, args=(port, str(tmp_path), (toy_data([0, 1]), toy_data([7]))), nprocs=2,
+                       join=True, start_method="spawn")
+    meta = json.loads((tmp_path / "model.json").read_text())
+    assert meta["training"]["processes"] == 2
+    assert np.isfinite(meta["history"][0]["train"]["total"])
+    net, _, _ = load_model(tmp_path / "model")
+    assert isinstance(net, FrontendNet)
