@@ -13,8 +13,6 @@ to "free" by one scan. A beam's confidence scales its update.
 from __future__ import annotations
 
 import io
-import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -22,6 +20,7 @@ import numpy as np
 import yaml
 
 from egst_graph import se2
+from egst_graph.outputs import atomic_write_bytes
 
 OCCUPIED_THRESH = 0.65
 FREE_THRESH = 0.196
@@ -184,8 +183,8 @@ class OccupancyGrid:
             "mode": "trinary",
         }
         pgm_path, yaml_path = directory / f"{name}.pgm", directory / f"{name}.yaml"
-        _atomic_write(pgm_path, pgm)
-        _atomic_write(yaml_path, yaml.safe_dump(meta, sort_keys=False, default_flow_style=None).encode())
+        atomic_write_bytes(pgm_path, pgm)
+        atomic_write_bytes(yaml_path, yaml.safe_dump(meta, sort_keys=False, default_flow_style=None).encode())
         return pgm_path, yaml_path
 
     @classmethod
@@ -232,7 +231,7 @@ class OccupancyGrid:
         buf = io.BytesIO()
         img.save(buf, format="PNG")
         path = Path(path)
-        _atomic_write(path, buf.getvalue())
+        atomic_write_bytes(path, buf.getvalue())
         return path
 
 
@@ -268,15 +267,3 @@ def read_pgm(path: str | Path) -> np.ndarray:
     pixels = np.frombuffer(data, np.uint8, count=w * h, offset=pos + 1)
     return pixels.reshape(h, w)
 
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Temp file in the same folder, then rename: a reader never sees half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise

@@ -1,0 +1,135 @@
+"""Loop closure: recognise a place seen before, verify it by registration, hand the graph a loop.
+
+Place recognition is a scan-context-like polar descriptor of the local submap around a keyframe
+(rings x sectors, 1 where a sector of a ring holds a map point): its ring occupancy is rotation
+invariant and picks candidates cheaply; the full descriptor compared under every sector shift
+scores them and gives a yaw guess. A candidate becomes a loop only if registering the current
+submap against the old one (kiss-icp + point-to-line, :mod:`backend.scan_to_map`) puts most
+points on the old map with small residuals. The graph then gets a robust (Cauchy) factor, so a
+closure that still slips through is down-weighted instead of bending the whole map.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from backend.scan_to_map import LocalMap, Match, ScanMatcher
+from egst_graph import se2
+
+
+@dataclass(frozen=True)
+class Loop:
+    """Pose ``j`` seen from pose ``i`` is ``rel``, found by place recognition and verified."""
+
+    i: int
+    j: int
+    rel: np.ndarray
+    cov: np.ndarray
+    descriptor_distance: float
+    match: Match
+
+
+def polar_descriptor(points: np.ndarray, rings: int, sectors: int, max_range: float) -> np.ndarray:
+    """(rings, sectors) occupancy of points given in the keyframe's own frame."""
+    d = np.zeros((rings, sectors))
+    if len(points) == 0:
+        return d
+    r = np.linalg.norm(points, axis=1)
+    ok = r < max_range
+    ring = (r[ok] / max_range * rings).astype(int)
+    sector = ((np.arctan2(points[ok, 1], points[ok, 0]) + np.pi) / (2 * np.pi) * sectors).astype(int) % sectors
+    d[ring, sector] = 1.0
+    return d
+
+
+def descriptor_distance(a: np.ndarray, b: np.ndarray) -> tuple[float, int]:
+    """Smallest mean column cosine distance over sector shifts of ``b``, and that shift."""
+    shifts = np.stack([np.roll(b, s, axis=1) for s in range(b.shape[1])])  # (S, R, S)
+    dot = np.einsum("rs,krs->ks", a, shifts)
+    norm = np.linalg.norm(a, axis=0)[None] * np.linalg.norm(shifts, axis=1)
+    both = norm > 0
+    cos = np.where(both, dot / np.where(both, norm, 1.0), 0.0)
+    # columns empty in both count as agreeing; empty in one only, as disagreeing
+    empty_both = (np.linalg.norm(a, axis=0)[None] == 0) & (np.linalg.norm(shifts, axis=1) == 0)
+    score = 1.0 - (cos.sum(1) + empty_both.sum(1)) / a.shape[1]
+    k = int(np.argmin(score))
+    return float(score[k]), k
+
+
+class LoopCloser:
+    """Keeps keyframe descriptors and submaps; proposes verified loops for a new keyframe."""
+
+    def __init__(self, matcher: ScanMatcher, rings: int = 10, sectors: int = 60, max_range: float = 5.0,
+                 min_separation: int = 60, search_radius: float | None = 4.0, candidates: int = 3,
+                 max_descriptor_distance: float = 0.4, min_inlier_fraction: float = 0.7,
+                 max_rms: float = 0.08, voxel_size: float = 0.1) -> None:
+        self.matcher = matcher
+        self.rings, self.sectors, self.max_range = rings, sectors, max_range
+        self.min_separation = min_separation  # frames: recent keyframes are neighbours, not loops
+        self.search_radius = search_radius  # m around the current estimate; None: anywhere
+        self.candidates = candidates
+        self.max_descriptor_distance = max_descriptor_distance
+        self.min_inlier_fraction = min_inlier_fraction
+        self.max_rms = max_rms
+        self.voxel_size = voxel_size
+        self._index: list[int] = []
+        self._keys: list[np.ndarray] = []  # ring occupancy, rotation invariant
+        self._descriptors: list[np.ndarray] = []
+        self._submaps: list[np.ndarray] = []
+
+    def __len__(self) -> int:
+        return len(self._index)
+
+    def add(self, index: int, submap: np.ndarray) -> None:
+        """Remember keyframe ``index`` by its submap points (in its own frame)."""
+        d = polar_descriptor(submap, self.rings, self.sectors, self.max_range)
+        self._index.append(index)
+        self._descriptors.append(d)
+        self._keys.append(d.mean(1))
+        self._submaps.append(submap.astype(np.float32))
+
+    def detect(self, index: int, submap: np.ndarray, poses: dict[int, np.ndarray] | np.ndarray) -> Loop | None:
+        """The best verified loop from keyframe ``index`` to an older one, or None.
+
+        ``poses[i]`` is the current estimate of pose i (for the search radius and the guess).
+        """
+        old = [n for n, i in enumerate(self._index) if i <= index - self.min_separation]
+        if not old or len(submap) < self.matcher.min_points:
+            return None
+        here = poses[index]
+        if self.search_radius is not None:
+            old = [n for n in old if np.hypot(*(poses[self._index[n]][:2] - here[:2])) <= self.search_radius]
+            if not old:
+                return None
+        desc = polar_descriptor(submap, self.rings, self.sectors, self.max_range)
+        key = desc.mean(1)
+        order = np.argsort([np.abs(self._keys[n] - key).sum() for n in old])[: self.candidates]
+        best: Loop | None = None
+        for n in (old[o] for o in order):
+            dist, shift = descriptor_distance(desc, self._descriptors[n])
+            if dist > self.max_descriptor_distance:
+                continue
+            loop = self._verify(n, index, submap, poses, dist, shift)
+            if loop is not None and (best is None or loop.match.rms < best.match.rms):
+                best = loop
+        return best
+
+    def _verify(self, n: int, index: int, submap: np.ndarray, poses, dist: float, shift: int) -> Loop | None:
+        """Register the current submap on the old one from the estimate's guess and the
+        descriptor's yaw guess; keep the better fit if it passes the thresholds."""
+        i = self._index[n]
+        target = LocalMap(voxel_size=self.voxel_size, radius=2 * self.max_range + 1.0)
+        target.add(np.zeros(3), self._submaps[n].astype(float))
+        from_estimate = se2.between(poses[i], poses[index])
+        # roll(b, s) matches a: b's sector k sits at a's sector k + s, so a is rotated by -s sectors from b
+        yaw = -shift * 2 * np.pi / self.sectors
+        guesses = [from_estimate, np.array([from_estimate[0], from_estimate[1], se2.wrap(yaw)])]
+        weights = np.ones(len(submap))
+        fits = [m for m in (self.matcher.register(submap, weights, target, g) for g in guesses) if m is not None]
+        fits = [m for m in fits if m.inlier_fraction >= self.min_inlier_fraction and m.rms <= self.max_rms]
+        if not fits:
+            return None
+        m = min(fits, key=lambda f: f.rms)
+        return Loop(i, index, m.pose, m.cov, dist, m)

@@ -1,0 +1,365 @@
+"""The incremental mapper: one FrontendStep in, the pose graph and the map brought up to date.
+
+Follow one frame through :meth:`Mapper.step`:
+
+1. odometry: the front end's relative pose is composed onto the plain odometry (the paper's
+   answer, ``backend: none``) and, with the graph on, added as a between factor from the previous
+   pose with the learned covariance (or a fixed one);
+2. scan-to-map: the frame's confident beams are registered on the local voxel map around the
+   predicted pose; the result becomes a second between factor if a chi-square test against the
+   odometry lets it through;
+3. raw echoes: the ring's 12 readings are fitted to the same map through the cone model, gated
+   the same way;
+4. iSAM2 takes the new factors (an indeterminant system is anchored and recorded, not fatal);
+5. the scan goes into the local map and the occupancy grid at the new estimate;
+6. every few frames the local submap is a keyframe for loop closure; a verified loop is a robust
+   factor, after which the local map is rebuilt from the corrected poses.
+
+Offline mapping is the same object driven over the whole recording, then :meth:`Mapper.finish`
+runs batch Levenberg-Marquardt and rebuilds the occupancy grid at the optimised poses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import gtsam
+import numpy as np
+from pydantic import Field
+from scipy.stats import chi2
+
+from backend.echo_factor import EchoModel, point_normals
+from backend.loop_closure import LoopCloser
+from backend.occupancy import OccupancyGrid
+from backend.pose_graph import IndeterminantSystem, PoseGraph
+from backend.scan_to_map import LocalMap, ScanMatcher
+from egst_graph import se2
+from egst_graph.config import _Section
+from egst_graph.frames import FrontendStep, RingGeometry, scan_angles
+
+
+class OdometryConfig(_Section):
+    covariance: Literal["learned", "fixed"] = Field("learned", description="the front end's covariance, or fixed_sigmas")
+    fixed_sigmas: tuple[float, float, float] = Field((0.06, 0.06, 0.035), description="x m, y m, yaw rad per frame")
+    kernel: Literal["none", "huber", "cauchy"] = Field("none", description="robust kernel on odometry factors")
+    kernel_width: float = Field(2.0, gt=0.0, le=100.0, description="kernel threshold, standard deviations")
+    gap_s: float = Field(1.0, gt=0.0, le=60.0, description="a frame gap longer than this is a gap: motion unknown")
+    gap_sigmas: tuple[float, float, float] = Field((0.5, 0.5, 0.5), description="per second of gap, m m rad")
+
+
+class ScanToMapConfig(_Section):
+    enabled: bool = True
+    min_confidence: float = Field(0.5, ge=0.0, le=1.0, description="beams below this are not registered")
+    voxel_size: float = Field(0.10, gt=0.0, le=2.0, description="m, kiss-icp voxel map")
+    points_per_voxel: int = Field(4, ge=1, le=100)
+    radius: float = Field(7.0, gt=0.0, le=100.0, description="m: local map kept around the robot")
+    max_correspondence: float = Field(0.5, gt=0.0, le=5.0, description="m")
+    kernel: float = Field(0.05, gt=0.0, le=10.0, description="kiss-icp Geman-McClure scale, m^2")
+    min_points: int = Field(30, ge=3, le=10000)
+    min_sigma: float = Field(0.03, gt=0.0, le=1.0, description="m: floor on the registration residual spread")
+    cov_scale: float = Field(4.0, gt=0.0, le=1e4, description="inflation of the registration covariance "
+                             "(scan points of one frame are not independent)")
+    gate: float = Field(0.99, gt=0.0, lt=1.0, description="chi-square acceptance probability, 3 dof")
+    warmup_frames: int = Field(3, ge=1, le=1000, description="frames in the map before registering")
+
+
+class EchoConfig(_Section):
+    enabled: bool = True
+    incidence_deg: float = Field(60.0, gt=0.0, le=90.0, description="surfaces answering within this of normal")
+    sigma: float = Field(0.05, gt=0.0, le=2.0, description="m: reading noise plus map error")
+    huber: float = Field(2.0, gt=0.0, le=100.0, description="Huber threshold, sigmas")
+    min_readings: int = Field(5, ge=3, le=64)
+    cov_scale: float = Field(1.0, gt=0.0, le=1e4)
+    gate: float = Field(0.99, gt=0.0, lt=1.0)
+
+
+class LoopConfig(_Section):
+    enabled: bool = True
+    every: int = Field(3, ge=1, le=1000, description="a keyframe every this many frames")
+    min_separation: int = Field(90, ge=1, description="frames between a keyframe and its loop candidates")
+    search_radius: float | None = Field(4.0, gt=0.0, description="m around the estimate; null = anywhere")
+    max_descriptor_distance: float = Field(0.4, gt=0.0, le=1.0)
+    min_inlier_fraction: float = Field(0.7, gt=0.0, le=1.0)
+    max_rms: float = Field(0.08, gt=0.0, le=1.0, description="m")
+    kernel_width: float = Field(1.0, gt=0.0, le=100.0, description="Cauchy threshold, sigmas")
+    cov_scale: float = Field(4.0, gt=0.0, le=1e4)
+    rebuild_frames: int = Field(30, ge=1, description="recent frames re-inserted into the local map after a loop")
+
+
+class GridConfig(_Section):
+    resolution: float = Field(0.05, gt=0.0, le=1.0, description="m per cell")
+    min_confidence: float = Field(0.3, ge=0.0, le=1.0, description="beams below this are left out of the map")
+    max_range: float = Field(5.0, gt=0.0, le=50.0, description="m")
+    free_beyond: bool = Field(False, description="a confident 'nothing within range' beam clears up to max_range")
+
+
+class MapperConfig(_Section):
+    """Every ingredient of the back end, switchable for the ablation (``configs/map_default.yaml``)."""
+
+    backend: Literal["none", "graph"] = Field("graph", description="none = the paper's plain composition")
+    final_batch: bool = Field(True, description="batch Levenberg-Marquardt over the whole graph at the end")
+    odometry: OdometryConfig = OdometryConfig()
+    scan_to_map: ScanToMapConfig = ScanToMapConfig()
+    echo: EchoConfig = EchoConfig()
+    loops: LoopConfig = LoopConfig()
+    grid: GridConfig = GridConfig()
+
+
+@dataclass(frozen=True)
+class MapperStep:
+    """What the mapper says after one frame."""
+
+    index: int
+    stamp: float
+    pose: np.ndarray  # (3,) the back end's estimate now (map frame)
+    cov: np.ndarray  # (3, 3)
+    odom_pose: np.ndarray  # (3,) plain composition of the front end's motion (odom frame)
+    odom_cov: np.ndarray  # (3, 3)
+    events: tuple[str, ...] = ()
+
+
+@dataclass
+class Counters:
+    """How often each constraint was offered and taken, for run.json and the ablation."""
+
+    scan_to_map_added: int = 0
+    scan_to_map_gated: int = 0
+    scan_to_map_failed: int = 0
+    echo_added: int = 0
+    echo_gated: int = 0
+    echo_failed: int = 0
+    loops_added: int = 0
+    loops_rejected: int = 0
+    indeterminant: int = 0
+    gaps: int = 0
+    extra: dict[str, int] = field(default_factory=dict)
+
+
+def _log(pose: np.ndarray) -> np.ndarray:
+    return np.asarray(gtsam.Pose2.Logmap(gtsam.Pose2(*map(float, pose))))
+
+
+class Mapper:
+    """The back end: drive it with :meth:`step`, read :meth:`trajectory` and :meth:`occupancy`."""
+
+    def __init__(self, geometry: RingGeometry, config: MapperConfig | None = None) -> None:
+        self.cfg = config or MapperConfig()
+        self.geometry = geometry
+        self.angles = scan_angles()
+        c = self.cfg
+        self.graph = PoseGraph(incremental=True) if c.backend == "graph" else None
+        s = c.scan_to_map
+        self.local_map = LocalMap(s.voxel_size, s.radius, s.points_per_voxel)
+        self.matcher = ScanMatcher(s.max_correspondence, s.kernel, min_points=s.min_points, min_sigma=s.min_sigma)
+        self.echo = EchoModel(geometry, c.echo.incidence_deg, c.echo.sigma, c.echo.huber,
+                              min_readings=c.echo.min_readings)
+        lp = c.loops
+        self.loops = LoopCloser(self.matcher, max_range=geometry.max_range, min_separation=lp.min_separation,
+                                search_radius=lp.search_radius, max_descriptor_distance=lp.max_descriptor_distance,
+                                min_inlier_fraction=lp.min_inlier_fraction, max_rms=lp.max_rms)
+        self.grid = OccupancyGrid(c.grid.resolution)
+        self._integrated_at: list[np.ndarray] = []  # the pose each frame's scan went into the grid at
+        self.counters = Counters()
+        self.events: list[str] = []
+        self.stamps: list[float] = []
+        self.odom: list[np.ndarray] = []
+        self.odom_covs: list[np.ndarray] = []
+        self._scans: list[tuple[np.ndarray, np.ndarray]] = []  # (ranges, confidence) float32 per frame
+        self._points: list[np.ndarray] = []  # registration points per frame, base_link
+        self._chi2_s2m = chi2.ppf(c.scan_to_map.gate, 3)
+        self._chi2_echo = chi2.ppf(c.echo.gate, 3)
+
+    # ---- one frame ---------------------------------------------------------------------------
+    def step(self, fs: FrontendStep) -> MapperStep:
+        k = len(self.stamps)
+        events: list[str] = []
+        rel, rel_cov = self._odometry(fs, k, events)
+        self._compose_odometry(rel, rel_cov, k)
+        self.stamps.append(float(fs.frame.stamp))
+        scan = np.asarray(fs.scan, np.float32), np.asarray(fs.confidence, np.float32)
+        self._scans.append(scan)
+        pts, w = self._registration_points(fs)
+        self._points.append(pts)
+
+        if self.graph is None:
+            pose, cov = self.odom[-1], self.odom_covs[-1]
+        else:
+            pose, cov = self._graph_step(k, fs, rel, rel_cov, pts, w, events)
+        self.local_map.add(pose, pts)
+        self._integrate(pose, *scan)
+        self._integrated_at.append(pose)
+        if self.graph is not None and self.cfg.loops.enabled and k % self.cfg.loops.every == 0:
+            self._close_loops(k, pose, events)
+            pose = self.graph.pose(k)
+        self.events.extend(f"frame {k} (t={fs.frame.stamp:.2f}s): {e}" for e in events)
+        return MapperStep(k, float(fs.frame.stamp), pose, cov, self.odom[-1], self.odom_covs[-1], tuple(events))
+
+    def _odometry(self, fs: FrontendStep, k: int, events: list[str]) -> tuple[np.ndarray, np.ndarray]:
+        o = self.cfg.odometry
+        rel = np.asarray(fs.rel_pose, float)
+        cov = np.asarray(fs.rel_cov, float) if o.covariance == "learned" else np.diag(np.square(o.fixed_sigmas))
+        if not (np.all(np.isfinite(rel)) and np.all(np.isfinite(cov))):
+            events.append("front end gave a non-finite relative pose; assumed no motion, wide covariance")
+            rel, cov = np.zeros(3), np.diag(np.square(o.gap_sigmas))
+        if k > 0:
+            dt = fs.frame.stamp - self.stamps[-1]
+            if dt > o.gap_s:
+                self.counters.gaps += 1
+                events.append(f"gap of {dt:.2f} s since the previous frame: motion treated as unknown")
+                cov = cov + np.diag(np.square(np.asarray(o.gap_sigmas) * dt))
+        return rel, cov
+
+    def _compose_odometry(self, rel: np.ndarray, rel_cov: np.ndarray, k: int) -> None:
+        if k == 0:
+            self.odom.append(np.zeros(3))
+            self.odom_covs.append(np.zeros((3, 3)))
+            return
+        # right-perturbation propagation: P' = Ad(rel^-1) P Ad(rel^-1)^T + Q
+        ad = np.asarray(gtsam.Pose2(*map(float, rel)).inverse().AdjointMap())
+        self.odom.append(se2.compose(self.odom[-1], rel))
+        self.odom_covs.append(ad @ self.odom_covs[-1] @ ad.T + rel_cov)
+
+    def _registration_points(self, fs: FrontendStep) -> tuple[np.ndarray, np.ndarray]:
+        """Confident beams as points in ``base_link``, one per voxel, with their confidence."""
+        s = self.cfg.scan_to_map
+        r, c = np.asarray(fs.scan, float), np.asarray(fs.confidence, float)
+        ok = np.isfinite(r) & (r > 0) & (r <= self.geometry.max_range) & (c >= s.min_confidence)
+        pts = np.stack([r[ok] * np.cos(self.angles[ok]), r[ok] * np.sin(self.angles[ok])], axis=1)
+        _, first = np.unique(np.floor(pts / s.voxel_size).astype(np.int64), axis=0, return_index=True)
+        return pts[first], c[ok][first]
+
+    def _graph_step(self, k: int, fs: FrontendStep, rel: np.ndarray, rel_cov: np.ndarray, pts: np.ndarray,
+                    w: np.ndarray, events: list[str]) -> tuple[np.ndarray, np.ndarray]:
+        g, o = self.graph, self.cfg.odometry
+        if k == 0:
+            g.add_pose(0, np.zeros(3))
+            g.add_prior(0, np.zeros(3), np.eye(3) * 1e-8)
+        else:
+            prev = g.pose(k - 1)
+            guess = se2.compose(prev, rel)
+            g.add_pose(k, guess)
+            g.add_between(k - 1, k, rel, rel_cov, o.kernel, o.kernel_width)
+            guess = self._scan_to_map(k, prev, guess, rel, rel_cov, pts, w, events)
+            self._echo(k, prev, guess, rel, rel_cov, fs.frame.ranges, events)
+        try:
+            event = g.update()
+        except IndeterminantSystem as err:
+            event = f"{err}; pose kept at its prediction"
+        if event is not None:
+            self.counters.indeterminant += 1
+            events.append(event)
+        return g.pose(k), g.marginal_covariance(k)
+
+    def _gated_between(self, k: int, prev: np.ndarray, pose: np.ndarray, cov: np.ndarray, rel: np.ndarray,
+                       rel_cov: np.ndarray, threshold: float) -> bool:
+        """Add ``pose`` (a fix of frame k in the map) as a between factor from k-1 if it agrees with
+        the odometry within ``threshold`` (squared Mahalanobis distance)."""
+        measured = se2.between(prev, pose)
+        d = _log(se2.between(rel, measured))
+        m2 = float(d @ np.linalg.solve(rel_cov + cov, d))
+        if not np.isfinite(m2) or m2 > threshold:
+            return False
+        self.graph.add_between(k - 1, k, measured, cov)
+        return True
+
+    def _scan_to_map(self, k, prev, guess, rel, rel_cov, pts, w, events) -> np.ndarray:
+        s = self.cfg.scan_to_map
+        if not s.enabled or k < s.warmup_frames:
+            return guess
+        match = self.matcher.register(pts, w, self.local_map, guess)
+        if match is None:
+            self.counters.scan_to_map_failed += 1
+            return guess
+        cov = match.cov * s.cov_scale
+        if self._gated_between(k, prev, match.pose, cov, rel, rel_cov, self._chi2_s2m):
+            self.counters.scan_to_map_added += 1
+            return match.pose
+        self.counters.scan_to_map_gated += 1
+        return guess
+
+    def _echo(self, k, prev, guess, rel, rel_cov, ranges, events) -> None:
+        e = self.cfg.echo
+        if not e.enabled or k < self.cfg.scan_to_map.warmup_frames:
+            return
+        points, tree = self.local_map._tree()
+        if len(points) < 3:
+            return
+        fit = self.echo.fit(ranges, guess, points, point_normals(points, tree))
+        if fit is None:
+            self.counters.echo_failed += 1
+            return
+        if self._gated_between(k, prev, fit.pose, fit.cov * e.cov_scale, rel, rel_cov, self._chi2_echo):
+            self.counters.echo_added += 1
+        else:
+            self.counters.echo_gated += 1
+
+    def _close_loops(self, k: int, pose: np.ndarray, events: list[str]) -> None:
+        """Keyframe k: look for a loop, then remember k. The submap is the local map near the robot."""
+        lp = self.cfg.loops
+        world = self.local_map.points()
+        near = world[np.linalg.norm(world - pose[:2], axis=1) <= self.geometry.max_range]
+        submap = se2.transform_points(se2.inverse(pose), near)
+        loop = self.loops.detect(k, submap, _PoseLookup(self.graph)) if len(self.loops) else None
+        self.loops.add(k, submap)
+        if loop is None:
+            return
+        self.graph.add_loop(loop.i, loop.j, loop.rel, loop.cov * lp.cov_scale, "cauchy", lp.kernel_width)
+        self.graph.update()
+        # A loop whose residual stays large after optimisation has been over-ruled by the kernel.
+        d = _log(se2.between(loop.rel, se2.between(self.graph.pose(loop.i), self.graph.pose(loop.j))))
+        m2 = float(d @ np.linalg.solve(loop.cov * lp.cov_scale, d))
+        if m2 > chi2.ppf(0.99, 3):
+            self.counters.loops_rejected += 1
+            events.append(f"loop {loop.i}->{loop.j} over-ruled by the robust kernel (chi2 {m2:.1f})")
+            return
+        self.counters.loops_added += 1
+        events.append(f"loop closed {loop.i}->{loop.j} (descriptor {loop.descriptor_distance:.2f}, "
+                      f"inliers {loop.match.inlier_fraction:.0%}, rms {loop.match.rms * 100:.1f} cm)")
+        self._rebuild_local_map(k)
+
+    def _rebuild_local_map(self, k: int) -> None:
+        first = max(0, k + 1 - self.cfg.loops.rebuild_frames)
+        self.local_map.rebuild([(self.graph.pose(i), self._points[i]) for i in range(first, k + 1)])
+
+    def _integrate(self, pose: np.ndarray, ranges: np.ndarray, conf: np.ndarray) -> None:
+        gc = self.cfg.grid
+        w = np.where(conf >= gc.min_confidence, conf, 0.0)
+        self.grid.integrate(pose, ranges, self.angles, w, gc.max_range, gc.free_beyond)
+
+    # ---- results -----------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self.stamps)
+
+    def trajectory(self) -> np.ndarray:
+        """(F, 3) the estimate of every frame so far."""
+        if self.graph is None:
+            return np.asarray(self.odom).reshape(-1, 3)
+        return self.graph.estimate()
+
+    def finish(self) -> np.ndarray:
+        """End of an offline run: batch optimisation (if configured), map rebuilt at the result."""
+        if self.graph is not None and self.cfg.final_batch and len(self):
+            self.graph.optimize()
+        return self.trajectory()
+
+    def occupancy(self, tol: float = 0.02) -> OccupancyGrid:
+        """The occupancy grid at the current estimate: rebuilt from every frame's scan if any pose
+        moved more than ``tol`` since its scan went in (after a loop or the final optimisation)."""
+        poses = self.trajectory()
+        if len(poses) and np.abs(poses[:, :2] - np.asarray(self._integrated_at)[:, :2]).max() > tol:
+            self.grid.clear()
+            for pose, (r, c) in zip(poses, self._scans):
+                self._integrate(pose, r, c)
+            self._integrated_at = list(poses)
+        return self.grid
+
+
+class _PoseLookup:
+    """``poses[i]`` over the graph's current estimate, without copying the whole trajectory."""
+
+    def __init__(self, graph: PoseGraph) -> None:
+        self.graph = graph
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        return self.graph.pose(i)
