@@ -289,3 +289,25 @@ class VirtualArray:
     def _send(self, i: int, t: float, data: bytes) -> None:
         heapq.heappush(self._due, (t, self._seq, i, data))
         self._seq += 1
+
+
+def port_links(links: list[str], protocol: str, n_sensors: int) -> list[str]:
+    """UART needs a port per sensor: one ``PATH`` given becomes ``PATH01`` .. ``PATHNN``."""
+    if protocol == "a21-uart" and len(links) == 1 and n_sensors > 1:
+        return [f"{links[0]}{k + 1:02d}" for k in range(n_sensors)]
+    return list(links)
+
+
+def serve(array: VirtualArray, duration: float | None = None, drop: tuple[float, float] | None = None,
+          stop: threading.Event | None = None) -> None:
+    """Run ``array`` in the foreground for ``duration`` s (None: until ``stop``), unplugging every port
+    at ``drop = (at, for)`` seconds."""
+    stop = stop or threading.Event()
+    t0 = time.monotonic()
+    with array:
+        while not stop.is_set() and (duration is None or time.monotonic() - t0 < duration):
+            if drop is not None and time.monotonic() - t0 >= drop[0]:
+                for i in range(len(array.links)):
+                    array.drop_port(i, drop[1])
+                drop = None
+            stop.wait(0.05)

@@ -1,0 +1,269 @@
+"""Live SLAM: frames from the sensors (or a bag replayed in real time) -> front end -> incremental mapper.
+
+One frame's path: the driver reads the cycle's last byte (``TimedFrame.received``), the front end
+turns the frame into a :class:`~egst_graph.frames.FrontendStep`, the mapper updates (iSAM2) and
+returns the pose; the time between the two is the frame's latency. Every pose is handed out as
+it comes (:meth:`LiveSession.poses` is an iterator; ``on_pose`` a callback).
+
+The frames are produced in their own thread, so the ring keeps its firing schedule whatever a
+mapping step costs; a slow mapper shows up as growing latency, never as a slower ring.
+
+The output folder is refreshed every ``refresh_s`` (trajectory.tum, map.pgm/yaml, run.json,
+each written atomically) so another program can watch it; :meth:`LiveSession.finish` writes the
+final state, and with ``record`` the echoes as a SPEC bag, so the run can be mapped again
+offline (``egst map``).
+"""
+
+from __future__ import annotations
+
+import queue
+import sys
+import threading
+import time
+from array import array
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+from pydantic import Field
+
+from egst_graph.config import _Section
+from egst_graph.driver import TimedFrame
+from egst_graph.frames import FrontendStep, RangeStream, Recording, RingGeometry, UltrasonicFrame
+
+
+class LiveConfig(_Section):
+    refresh_s: float = Field(2.0, gt=0.0, le=3600.0, description="period of the output refresh in --out DIR")
+    status_s: float = Field(1.0, gt=0.0, le=60.0, description="period of the status line")
+    latency_window: int = Field(100, ge=1, le=100_000, description="frames in the status line's latency figures")
+
+
+class FrontEndLike(Protocol):
+    geometry: RingGeometry
+
+    def step(self, frame: UltrasonicFrame) -> FrontendStep: ...
+
+
+class GridLike(Protocol):
+    def save(self, directory: str | Path) -> Any: ...  # map.pgm + map.yaml, atomically
+
+    def save_png(self, path: str | Path, trajectories: dict[str, np.ndarray] | None = None) -> Any: ...
+
+
+class MapperLike(Protocol):
+    """The incremental mapper (``backend.mapper.Mapper``) as the live loop uses it."""
+
+    grid: GridLike  # the map as integrated so far (cheap to save: no rebuild)
+
+    def step(self, step: FrontendStep) -> Any: ...  # .pose: (3,) the estimate of this frame
+
+    def trajectory(self) -> np.ndarray: ...  # (F, 3) current estimate of every frame so far
+
+    def finish(self) -> np.ndarray: ...  # end of run: final optimisation
+
+    def occupancy(self) -> GridLike: ...  # the map rebuilt at the final estimate
+
+
+@dataclass(frozen=True)
+class LivePose:
+    index: int
+    stamp: float
+    pose: np.ndarray  # (3,) the mapper's estimate right after this frame
+    latency_s: float  # last byte of the cycle -> this pose
+
+
+def replay_frames(rec: Recording, rate: float = 1.0, stop: Callable[[], bool] | None = None) -> Iterator[TimedFrame]:
+    """A recording's frames at ``rate`` times real time (0: as fast as they can be taken)."""
+    frames = rec.frames()
+    if not frames:
+        return
+    us = rec.ultrasonic
+    t_bag, t_wall = frames[0].stamp, time.perf_counter()
+    lo = 0
+    for f in frames:
+        if stop is not None and stop():
+            return
+        if rate > 0:
+            time.sleep(max(0.0, t_wall + (f.stamp - t_bag) / rate - time.perf_counter()))
+        hi = int(np.searchsorted(us.stamps, f.stamp, side="right"))
+        echoes = RangeStream(us.stamps[lo:hi], us.sensor[lo:hi], us.ranges[lo:hi])
+        lo = hi
+        yield TimedFrame(f, time.perf_counter(), echoes)
+
+
+def in_thread(frames: Iterable[TimedFrame], stop: threading.Event) -> Iterator[TimedFrame]:
+    """Produce ``frames`` in a background thread; yield them here as they arrive, until it ends or ``stop``."""
+    q: queue.Queue = queue.Queue()
+    done = object()
+    failure: list[BaseException] = []
+
+    def produce() -> None:
+        try:
+            for tf in frames:
+                q.put(tf)
+                if stop.is_set():
+                    break
+        except BaseException as err:  # re-raised in the consumer: a driver error must not vanish
+            failure.append(err)
+        finally:
+            q.put(done)
+
+    worker = threading.Thread(target=produce, name="frames", daemon=True)
+    worker.start()
+    while True:
+        try:
+            item = q.get(timeout=0.1)
+        except queue.Empty:
+            if stop.is_set():
+                break
+            continue
+        if item is done:
+            break
+        yield item
+    stop.set()
+    worker.join(timeout=2.0)
+    if failure:
+        raise failure[0]
+
+
+class _Recorder:
+    """The echoes of a run, kept compactly (three flat arrays) until written as a bag."""
+
+    def __init__(self) -> None:
+        self.stamps, self.sensor, self.ranges = array("d"), array("q"), array("d")
+
+    def add(self, echoes: RangeStream) -> None:
+        self.stamps.extend(echoes.stamps.tolist())
+        self.sensor.extend(echoes.sensor.tolist())
+        self.ranges.extend(echoes.ranges.tolist())
+
+    def stream(self) -> RangeStream:
+        # Copies (np.array), never views: a live buffer view would forbid the arrays to grow.
+        return RangeStream(np.array(self.stamps, float), np.array(self.sensor, np.int64), np.array(self.ranges, float))
+
+
+class LiveSession:
+    """Front end + mapper + a refreshed output folder, one frame at a time."""
+
+    def __init__(self, frontend: FrontEndLike, mapper: MapperLike, out_dir: str | Path,
+                 cfg: LiveConfig = LiveConfig(), record: str | Path | None = None,
+                 errors: Callable[[], dict[str, Any]] | None = None, meta: dict[str, Any] | None = None) -> None:
+        self.frontend, self.mapper, self.cfg = frontend, mapper, cfg
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.record = Path(record) if record is not None else None
+        self._recorder = _Recorder() if record is not None else None
+        self._errors = errors or dict
+        self.meta = dict(meta or {})
+        self.stamps = array("d")
+        self.latency_ms = array("d")  # every frame's, for run.json and the flatness check (8 bytes a frame)
+        self._recent: deque[tuple[float, float]] = deque(maxlen=cfg.latency_window)  # (wall time, latency ms)
+        self._t_start = time.time()
+        self._last_refresh = self._last_status = time.perf_counter()
+
+    # --- per frame ---------------------------------------------------------------------------
+
+    def step(self, tf: TimedFrame) -> LivePose:
+        step = self.frontend.step(tf.frame)
+        pose = np.asarray(self.mapper.step(step).pose, float)
+        latency = time.perf_counter() - tf.received
+        self.stamps.append(tf.frame.stamp)
+        self.latency_ms.append(latency * 1e3)
+        self._recent.append((time.perf_counter(), latency * 1e3))
+        if self._recorder is not None:
+            self._recorder.add(tf.readings)
+        return LivePose(tf.frame.index, tf.frame.stamp, pose, latency)
+
+    def poses(self, frames: Iterable[TimedFrame], on_pose: Callable[[LivePose], None] | None = None,
+              status: bool = False) -> Iterator[LivePose]:
+        """Map ``frames`` one by one, yielding each pose; refresh the outputs (and status line) on the way."""
+        for tf in frames:
+            p = self.step(tf)
+            if on_pose is not None:
+                on_pose(p)
+            yield p
+            now = time.perf_counter()
+            if now - self._last_refresh >= self.cfg.refresh_s:
+                self.refresh()
+                self._last_refresh = now
+            if status and now - self._last_status >= self.cfg.status_s:
+                self._print_status()
+                self._last_status = now
+
+    # --- outputs -------------------------------------------------------------------------------
+
+    def refresh(self) -> None:
+        """Write trajectory.tum, the map and run.json as they stand now (each atomically)."""
+        from egst_graph.outputs import write_run_json
+
+        if len(self.stamps):
+            self._write_trajectory()
+            self.mapper.grid.save(self.out_dir)
+        write_run_json(self.out_dir / "run.json", self.summary())
+
+    def finish(self) -> dict[str, Any]:
+        """Final optimisation and outputs (and the recording, if asked for); returns the run summary."""
+        from egst_graph.outputs import write_run_json
+
+        if self._recorder is not None and len(self._recorder.stamps):
+            from egst_graph.bag import write_bag
+
+            write_bag(self.record, Recording(ring=self.frontend.geometry, ultrasonic=self._recorder.stream(),
+                                             source="egst live"))
+        if len(self.stamps):
+            self.mapper.finish()
+            traj = self._write_trajectory()
+            grid = self.mapper.occupancy()
+            grid.save(self.out_dir)
+            grid.save_png(self.out_dir / "map.png", {"estimate": traj})
+        summary = self.summary()
+        write_run_json(self.out_dir / "run.json", summary)
+        return summary
+
+    def _write_trajectory(self) -> np.ndarray:
+        from egst_graph.outputs import write_tum
+
+        traj = np.asarray(self.mapper.trajectory(), float)
+        write_tum(self.out_dir / "trajectory.tum", np.array(self.stamps, float)[:len(traj)], traj)
+        return traj
+
+    def summary(self) -> dict[str, Any]:
+        lat = np.array(self.latency_ms, float)
+        n = len(lat)
+        duration = self.stamps[-1] - self.stamps[0] if n > 1 else 0.0
+        out: dict[str, Any] = {
+            "command": "egst live", **self.meta, "started": self._t_start, "frames": n,
+            "rate_hz": (n - 1) / duration if duration > 0 else None,
+            "latency_ms": latency_figures(lat), "errors": self._errors(),
+        }
+        if self.record is not None:
+            out["record"] = str(self.record)
+        return out
+
+    def status_line(self) -> str:
+        if not self._recent:
+            return "waiting for frames"
+        t, ms = np.array(self._recent).T
+        rate = (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else 0.0
+        e = self._errors()
+        dead = ",".join(e.get("dead_sensors", [])) or "none"
+        return (f"{len(self.stamps)} frames  {rate:4.1f} Hz  latency {np.median(ms):5.1f} ms "
+                f"(p95 {np.percentile(ms, 95):5.1f})  timeouts {e.get('timeouts', 0)}  "
+                f"checksum {e.get('checksum_errors', 0)}  reconnects {e.get('reconnects', 0)}  dead {dead}")
+
+    def _print_status(self) -> None:
+        end = "\r" if sys.stderr.isatty() else "\n"
+        sys.stderr.write(self.status_line().ljust(110) + end)
+        sys.stderr.flush()
+
+
+def latency_figures(ms: np.ndarray, windows: int = 4) -> dict[str, Any]:
+    """Median / p95 / max in ms overall, and the median of each successive quarter (flat = no growth)."""
+    if len(ms) == 0:
+        return {}
+    parts = np.array_split(ms, min(windows, len(ms)))
+    return {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95)), "max": float(ms.max()),
+            "median_by_quarter": [float(np.median(p)) for p in parts]}

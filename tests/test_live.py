@@ -1,0 +1,181 @@
+"""Live SLAM end to end: virtual array on ptys -> pyserial driver -> front end -> mapper -> DIR; and bag replay."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from backend.mapper import Mapper
+from egst_graph import se2
+from egst_graph.bag import read_bag
+from egst_graph.config import UltrasonicConfig
+from egst_graph.driver import SPEED_OF_SOUND, A21Driver, DriverConfig
+from egst_graph.emulator import EmulatorConfig, SimulatedRobot, VirtualArray
+from egst_graph.frames import FrontendStep, Recording, RingGeometry
+from egst_graph.live import LiveSession, in_thread, latency_figures, replay_frames
+from egst_graph.outputs import read_tum
+from egst_graph.sensors.labels import ideal_scans
+from egst_graph.sensors.ultrasonic import simulate_ultrasonic
+from eval.metrics import trajectory_errors
+
+SENSORS = UltrasonicConfig()
+GEOMETRY = RingGeometry.from_config(SENSORS.ring)
+
+
+class OracleFrontEnd:
+    """Test stand-in for the learned front end: the true motion between frame stamps plus noise of a
+    known covariance, and the ideal scan at the true pose. It sees the frames' stamps only, so a
+    wrong stamp anywhere on the live path shows up as a wrong trajectory."""
+
+    def __init__(self, robot: SimulatedRobot, sigma=(0.01, 0.01, 0.005), seed: int = 0) -> None:
+        self.robot, self.geometry = robot, GEOMETRY
+        self.cov = np.diag(np.square(sigma))
+        self.rng = np.random.default_rng(seed)
+        self.prev = None
+
+    def step(self, frame) -> FrontendStep:
+        pose = self.robot.pose(frame.stamp)
+        rel = np.zeros(3) if self.prev is None else se2.between(self.prev, pose) + self.rng.multivariate_normal(
+            np.zeros(3), self.cov)
+        self.prev = pose
+        scan = ideal_scans(self.robot.world, pose[None], GEOMETRY.max_range)[0]
+        return FrontendStep(frame, scan, np.isfinite(scan).astype(float), rel, self.cov)
+
+
+def robot(duration=30.0, seed=1, t0=None):
+    return SimulatedRobot.create("paper-room", seed, duration, SENSORS, t0=t0)
+
+
+def test_live_end_to_end_through_pty_with_garbage_and_a_dead_sensor(tmp_path):
+    bot = robot()
+    ports = [str(tmp_path / f"us{k + 1:02d}") for k in range(12)]
+    emu = EmulatorConfig(garbage_prob=0.2, corrupt_prob=0.05, dead_sensors=(7,), delay_scale=0.25)
+    drv_cfg = DriverConfig(ports=tuple(ports), schedule="grouped", timeout_s=0.06, dead_after=2)
+    stop = threading.Event()
+    poses = []
+    with VirtualArray(bot, ports, emu, seed=2), A21Driver(drv_cfg) as drv:
+        session = LiveSession(OracleFrontEnd(bot), Mapper(GEOMETRY), tmp_path / "out",
+                              errors=drv.stats.summary, record=tmp_path / "rec")
+        threading.Timer(4.0, stop.set).start()
+        for p in session.poses(in_thread(drv.frames(stop.is_set), stop), on_pose=poses.append):
+            assert np.all(np.isfinite(p.pose)) and p.latency_s >= 0
+        summary = session.finish()
+
+    # frames kept coming at the ring's pace despite the faults
+    assert len(poses) >= 20 and [p.index for p in poses] == list(range(len(poses)))
+    errors = summary["errors"]
+    assert errors["dead_sensors"] == ["us_07"]
+    assert errors["garbage_bytes"] > 0 and errors["checksum_errors"] > 0
+    assert summary["frames"] == len(poses) and summary["latency_ms"]["median"] < 200
+
+    # each echo agrees with the world at its own stamp (right sensor, right time)
+    rec, _ = read_bag(tmp_path / "rec")
+    us = rec.ultrasonic
+    assert 6 not in us.sensor
+    checker = SimulatedRobot(bot.world, bot.trajectory, SENSORS.model_copy(update={"dropout_prob": 0.0}), bot.t0, 9)
+    finite = np.flatnonzero(np.isfinite(us.ranges))
+    expected = np.array([checker.ping(int(us.sensor[i]), us.stamps[i] - 2 * us.ranges[i] / SPEED_OF_SOUND)
+                         for i in finite])
+    agree = np.abs(us.ranges[finite] - expected) < 0.05
+    assert agree.mean() > 0.8
+
+    # the trajectory written to DIR is close to the truth
+    stamps, est = read_tum(tmp_path / "out" / "trajectory.tum")
+    assert len(stamps) == len(poses)
+    truth_t, truth_p = bot.truth()
+    err = trajectory_errors(stamps, est, truth_t, truth_p)
+    assert err.path_length > 0.5
+    assert err.ate_rmse < 0.10
+    assert (tmp_path / "out" / "map.pgm").is_file() and (tmp_path / "out" / "map.yaml").is_file()
+
+
+def _recording(duration: float, seed: int = 4) -> tuple[Recording, SimulatedRobot]:
+    bot = robot(duration + 1.0, seed, t0=0.0)
+    stream = simulate_ultrasonic(bot.world, bot.trajectory, SENSORS, 0.0, duration, np.random.default_rng(seed))
+    return Recording(ring=GEOMETRY, ultrasonic=stream, source="test"), bot
+
+
+def test_replay_keeps_the_rate_and_the_recording_round_trips(tmp_path):
+    rec, bot = _recording(3.0)
+    session = LiveSession(OracleFrontEnd(bot), Mapper(GEOMETRY), tmp_path / "out", record=tmp_path / "again")
+    t0 = time.perf_counter()
+    poses = list(session.poses(replay_frames(rec, rate=4.0)))
+    wall = time.perf_counter() - t0
+    session.finish()
+    frames = rec.frames()
+    bag_span = frames[-1].stamp - frames[0].stamp
+    assert len(poses) == len(frames) and [p.stamp for p in poses] == [f.stamp for f in frames]
+    assert bag_span / 4.0 <= wall < bag_span / 4.0 + 1.0
+    again, _ = read_bag(tmp_path / "again")
+    n = np.searchsorted(rec.ultrasonic.stamps, frames[-1].stamp, side="right")
+    np.testing.assert_allclose(again.ultrasonic.stamps, rec.ultrasonic.stamps[:n], atol=1e-9)
+    assert np.array_equal(again.ultrasonic.sensor, rec.ultrasonic.sensor[:n])
+    np.testing.assert_array_equal(again.ultrasonic.ranges, rec.ultrasonic.ranges[:n].astype(np.float32))
+    stamps, _ = read_tum(tmp_path / "out" / "trajectory.tum")
+    assert len(stamps) == len(frames)
+
+
+def test_outputs_are_refreshed_while_running(tmp_path):
+    rec, bot = _recording(4.0)
+    session = LiveSession(OracleFrontEnd(bot), Mapper(GEOMETRY), tmp_path, cfg=_fast_refresh())
+    seen = []
+    for p in session.poses(replay_frames(rec, rate=0.0)):
+        time.sleep(0.01)
+        if (tmp_path / "trajectory.tum").is_file():
+            seen.append(len(read_tum(tmp_path / "trajectory.tum")[0]))
+    assert seen and seen[0] < len(rec.frames())  # written before the end, with what was there
+    assert sorted(seen) == seen  # only ever growing, never a truncated file
+
+
+def _fast_refresh():
+    from egst_graph.live import LiveConfig
+
+    return LiveConfig(refresh_s=0.05)
+
+
+def test_in_thread_stops_and_passes_errors_on():
+    stop = threading.Event()
+
+    def broken():
+        yield 1
+        raise RuntimeError("port exploded")
+
+    got = []
+    with pytest.raises(RuntimeError, match="port exploded"):
+        for x in in_thread(broken(), stop):
+            got.append(x)
+    assert got == [1]
+
+    def endless():
+        while True:
+            yield 0
+            time.sleep(0.01)
+
+    n = 0
+    for _ in in_thread(endless(), stop2 := threading.Event()):
+        n += 1
+        if n == 5:
+            stop2.set()
+    assert n <= 7
+
+
+def test_latency_figures_show_growth():
+    flat = latency_figures(np.full(400, 5.0))
+    assert flat["median"] == 5.0 and flat["median_by_quarter"] == [5.0] * 4
+    growing = latency_figures(np.linspace(1, 100, 400))
+    q = growing["median_by_quarter"]
+    assert q == sorted(q) and q[-1] > 5 * q[0]
+    assert latency_figures(np.array([])) == {}
+
+
+def test_status_line_reports_rate_latency_and_errors(tmp_path):
+    rec, bot = _recording(2.0)
+    errors = {"timeouts": 3, "checksum_errors": 2, "reconnects": 1, "dead_sensors": ["us_05"]}
+    session = LiveSession(OracleFrontEnd(bot), Mapper(GEOMETRY), tmp_path, errors=lambda: errors)
+    assert session.status_line() == "waiting for frames"
+    list(session.poses(replay_frames(rec, rate=2.0)))
+    line = session.status_line()
+    assert "Hz" in line and "latency" in line and "timeouts 3" in line and "dead us_05" in line
+    rate = float(line.split("Hz")[0].split()[-1])
+    assert 2 * 3.0 * 0.7 < rate < 2 * 3.0 * 1.3  # twice the ring's 3 Hz
