@@ -564,3 +564,62 @@ def topic_stats(path: str | Path) -> tuple[str, list[TopicStats]]:
         s = to_seconds(times[topic]) if times[topic] else np.array([np.nan])
         stats.append(TopicStats(topic, types[topic], len(times[topic]), float(s.min()), float(s.max())))
     return storage, stats
+
+
+def describe(path: str | Path, topics: BagTopics | None = None) -> tuple[list[Any], str | None]:
+    """Rich tables of what a bag holds (``egst info``) and, if it is no readable recording, why.
+
+    Any rosbag2 bag gets its topic table; a recording also gets its ring, streams and truth.
+    """
+    from rich import box
+    from rich.table import Table
+
+    path, topics = Path(path), topics or BagTopics()
+    storage, stats = topic_stats(path)
+    table = Table(title=f"{path} ({storage})", title_justify="left", box=box.SIMPLE)
+    table.add_column("topic", no_wrap=True)
+    table.add_column("type", no_wrap=True)
+    for col in ("msgs", "span s", "Hz"):
+        table.add_column(col, justify="right")
+    for s in stats:
+        table.add_row(s.topic, s.msgtype, str(s.count), f"{s.last - s.first:.2f}",
+                      f"{s.rate:.2f}" if np.isfinite(s.rate) else "-")
+    try:
+        rec, truth = read_bag(path, topics)
+    except BagError as err:
+        return [table], str(err)
+
+    ring, us = rec.ring, rec.ultrasonic
+    frames = rec.frames()
+    span = us.stamps[-1] - us.stamps[0]
+    frame_span = frames[-1].stamp - frames[0].stamp if frames else 0.0
+    summary = Table(show_header=False, title="recording", title_justify="left")
+    summary.add_column(style="bold")
+    summary.add_column()
+    geometry_from = topics.tf_static if any(s.topic == topics.tf_static for s in stats) else "default RingConfig"
+    summary.add_row("ring", f"{ring.n_sensors} sensors, cone {np.degrees(ring.fov):.1f} deg, "
+                            f"{ring.min_range:g} to {ring.max_range:g} m (mounts from {geometry_from})")
+    summary.add_row("ultrasonic", f"{len(us.stamps)} echoes over {span:.2f} s; {len(frames)} frames "
+                                  f"({(len(frames) - 1) / frame_span if frame_span > 0 else float('nan'):.2f} Hz)")
+    summary.add_row("readings", ", ".join(f"{name} {100 * np.mean(test(us.ranges)):.1f} %" for name, test in (
+        ("echo", np.isfinite), ("no echo", np.isposinf), ("too close", np.isneginf), ("invalid", np.isnan))))
+    if rec.lidar is None:
+        summary.add_row("LiDAR", "none")
+    else:
+        s = rec.lidar
+        summary.add_row("LiDAR", f"{len(s.stamps)} scans of {s.ranges.shape[1]} beams, {s.range_min:g} to "
+                                 f"{s.range_max:g} m, mount {np.round(rec.lidar_mount, 3).tolist()} (x, y, yaw)")
+    summary.add_row("mocap", "none" if rec.mocap is None else f"{len(rec.mocap.stamps)} poses")
+    summary.add_row("truth", "none (no sidecar)" if truth is None else
+                    f"{len(truth.frame_stamps)} frames, {len(truth.segments)} wall segments, "
+                    f"world {truth.meta.get('world', '?')!r}")
+
+    sensors = Table(title="sensors", title_justify="left", box=box.SIMPLE)
+    for col in ("frame", "x (m)", "y (m)", "yaw (deg)", "echoes", "no echo %"):
+        sensors.add_column(col, justify="left" if col == "frame" else "right")
+    for k, (name, (x, y, yaw)) in enumerate(zip(ring.frame_ids, ring.mounts)):
+        r = us.ranges[us.sensor == k]
+        x, y = np.round([x, y], 3) + 0.0  # no "-0.000"
+        sensors.add_row(name, f"{x:.3f}", f"{y:.3f}", f"{np.degrees(se2.wrap(yaw)):.1f}", str(len(r)),
+                        f"{100 * np.mean(np.isposinf(r)):.1f}" if len(r) else "-")
+    return [table, summary, sensors], None

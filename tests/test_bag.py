@@ -356,3 +356,45 @@ def test_bag_copy_is_still_readable(tmp_path: Path) -> None:
     shutil.copytree(tmp_path / "rec", tmp_path / "copy")
     _, back = read_bag(tmp_path / "copy")
     assert np.array_equal(back.ideal_scans, truth.ideal_scans)
+
+
+# ---------------------------------------------------------------------------------------------
+# egst info / egst plot
+
+def test_cli_info_and_plot(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from egst_graph.cli import app
+
+    rec, truth = make_recording(duration=2.0)
+    write_bag(tmp_path / "rec", rec, truth)
+    runner = CliRunner()
+    result = runner.invoke(app, ["info", str(tmp_path / "rec")], env={"COLUMNS": "120"})
+    assert result.exit_code == 0, result.output
+    out = result.output
+    assert "/ultrasonic/range" in out and "sensor_msgs/msg/Range" in out and str(len(rec.ultrasonic.stamps)) in out
+    assert "12 sensors, cone 65.0 deg, 0.5 to 5 m (mounts from /tf_static)" in out
+    assert "6 frames (3.00 Hz)" in out and "truth" in out and "world 'box'" in out and "20 scans of 720 beams" in out
+    assert "us_10" in out and "90.0" in out  # us_10 faces +y
+
+    result = runner.invoke(app, ["plot", str(tmp_path / "rec"), "--frame", "2", "--out", str(tmp_path / "f.png")])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "f.png").stat().st_size > 10_000
+
+    result = runner.invoke(app, ["plot", str(tmp_path / "rec"), "--frame", "99"])
+    assert result.exit_code == 2 and "frame 99 out of range 0..5" in result.output
+
+
+def test_cli_info_on_bad_input(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from egst_graph.cli import app
+
+    runner = CliRunner()
+    result = runner.invoke(app, ["info", str(tmp_path / "missing")])
+    assert result.exit_code == 2 and "missing: no such file or directory" in result.output
+    assert "Traceback" not in result.output
+    raw_bag(tmp_path / "b", [mocap_msg(1.0, 0.0)])  # a bag, but no recording: topics, then the reason
+    result = runner.invoke(app, ["info", str(tmp_path / "b")], env={"COLUMNS": "120"})
+    assert result.exit_code == 2
+    assert "/mocap/pose" in result.output and "/ultrasonic/range: topic not in the bag" in result.output
