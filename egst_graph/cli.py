@@ -97,3 +97,40 @@ def simulate(
     typer.echo(f"wrote {written}: {cfg.duration:g} s of {cfg.world} (seed {cfg.seed}), {len(truth.frame_stamps)} "
                f"frames, {len(rec.ultrasonic.stamps)} echoes, {len(rec.lidar.stamps)} scans, "
                f"{len(rec.mocap.stamps)} mocap poses")
+
+
+@app.command()
+def simulate(
+    world: str = typer.Argument(..., help="paper-room, series-1, series-2, l-room, corridor, doorway, cylinders, "
+                                          "clutter, floorplan:PATH:WIDTHxHEIGHT, or a world .yaml"),
+    out: str = typer.Option(..., "--out", help="ROS 2 bag folder to write (with its truth sidecar)"),
+    duration: float = typer.Option(None, "--duration", help="simulated seconds [default: from config, 60]"),
+    seed: int = typer.Option(None, "--seed", help="random seed [default: from config, 0]"),
+    conditions: str = typer.Option(None, "--conditions", help="comma-separated: smoke,glass,foam,metal"),
+    schedule: str = typer.Option(None, "--schedule", help="ultrasonic firing: sequential|grouped"),
+    config: str = typer.Option(None, "--config", help="SimConfig YAML, e.g. configs/sim_default.yaml"),
+) -> None:
+    """Simulate the ultrasonic ring, LiDAR and motion capture on a random trajectory; write a bag."""
+    from pathlib import Path
+
+    from egst_graph.bag import write_bag
+    from egst_graph.config import SimConfig, build, load_yaml
+    from egst_graph.simulate import simulate as simulate_recording
+
+    if Path(out).exists():  # before simulating: a long run must not be lost to a taken name
+        fail(f"{out}: already exists; choose another --out")
+    flags = {"world": world, "duration": duration, "seed": seed,
+             "conditions": None if conditions is None else [c.strip() for c in conditions.split(",") if c.strip()]}
+    try:  # every bad-input error of the library (config, world, trajectory, bag) is a ValueError
+        data = load_yaml(config) if config else {}
+        data |= {key: value for key, value in flags.items() if value is not None}
+        if schedule is not None:
+            data["ultrasonic"] = {**data.get("ultrasonic", {}), "schedule": schedule}
+        cfg = build(SimConfig, data, source=f"{config} + command line" if config else "command line")
+        rec, truth = simulate_recording(cfg, progress=True)
+        written = write_bag(out, rec, truth)
+    except ValueError as err:
+        fail(str(err))
+    typer.echo(f"wrote {written}: {cfg.duration:g} s of {cfg.world} (seed {cfg.seed}), {len(truth.frame_stamps)} "
+               f"frames, {len(rec.ultrasonic.stamps)} echoes, {len(rec.lidar.stamps)} scans, "
+               f"{len(rec.mocap.stamps)} mocap poses")

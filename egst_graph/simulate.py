@@ -1,0 +1,92 @@
+"""One simulated recording: world, trajectory, sensors, labels.
+
+:func:`simulate` builds the world and a random trajectory, then runs the sensor models over it in
+chunks of a few seconds (memory stays bounded and a progress bar can advance), and finally labels
+every ultrasonic frame with the true pose and the ideal 720-beam scan. Each stream draws from its
+own random generator spawned from the seed, so the recording is a function of the config alone.
+"""
+
+from __future__ import annotations
+
+from contextlib import nullcontext
+
+import numpy as np
+
+from egst_graph import __version__
+from egst_graph.bag import TRUTH_VERSION
+from egst_graph.config import SimConfig
+from egst_graph.frames import SCAN_BEAMS, LaserScans, PoseStream, RangeStream, Recording, RingGeometry, Truth, assemble_frames
+from egst_graph.robot import random_trajectory
+from egst_graph.sensors.labels import ideal_scans
+from egst_graph.sensors.lidar import simulate_lidar
+from egst_graph.sensors.mocap import simulate_mocap
+from egst_graph.sensors.ultrasonic import simulate_ultrasonic
+from egst_graph.worlds import make_world
+
+CHUNK_S = 5.0  # simulated seconds per sensor pass
+LABEL_FRAMES = 512  # ideal scans per labelling pass
+_TAIL_S = 1.0  # trajectory beyond the end: the last echoes and LiDAR revolution finish after it
+
+
+def simulate(cfg: SimConfig, progress: bool = False) -> tuple[Recording, Truth]:
+    """Simulate ``cfg.duration`` seconds of ``cfg.world``: the recording and its ground truth."""
+    world = make_world(cfg.world, cfg.seed, cfg.conditions)
+    traj_rng, us_rng, lidar_rng, mocap_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(cfg.seed).spawn(4))
+    truth = random_trajectory(world, cfg.robot, cfg.duration + _TAIL_S, traj_rng)
+
+    ultrasonic, lidar, mocap = [], [], []
+    with _progress(progress) as bar:
+        task = bar.add_task(f"simulating {cfg.world}", total=cfg.duration) if bar else None
+        for t0 in np.arange(0.0, cfg.duration, CHUNK_S):
+            t1 = min(t0 + CHUNK_S, cfg.duration)
+            ultrasonic.append(simulate_ultrasonic(world, truth, cfg.ultrasonic, t0, t1, us_rng))
+            lidar.append(simulate_lidar(world, truth, cfg.lidar, t0, t1, lidar_rng))
+            mocap.append(simulate_mocap(truth, cfg.mocap, t0, t1, mocap_rng))
+            if bar:
+                bar.update(task, completed=t1)
+        ring = RingGeometry.from_config(cfg.ultrasonic.ring)
+        rec = Recording(ring, _join_ranges(ultrasonic), _join_scans(lidar), _join_poses(mocap),
+                        np.asarray(cfg.lidar.mount, float), source=f"simulated {cfg.world} seed {cfg.seed}")
+
+        # Label exactly the frames that assemble_frames cuts, so the sidecar lines up with rec.frames().
+        stamps = np.array([f.stamp for f in assemble_frames(rec.ultrasonic, ring.n_sensors)])
+        poses = truth.at(stamps)
+        scans = np.full((len(stamps), SCAN_BEAMS), np.inf)
+        task = bar.add_task("labelling frames", total=len(stamps)) if bar else None
+        for lo in range(0, len(stamps), LABEL_FRAMES):
+            scans[lo:lo + LABEL_FRAMES] = ideal_scans(world, poses[lo:lo + LABEL_FRAMES], max_range=ring.max_range)
+            if bar:
+                bar.update(task, completed=min(lo + LABEL_FRAMES, len(stamps)))
+
+    meta = {"world": cfg.world, "seed": cfg.seed, "conditions": list(cfg.conditions),
+            "config": cfg.model_dump(mode="json"), "version": __version__, "truth_version": TRUTH_VERSION}
+    return rec, Truth(stamps, poses, scans, world.segments, world.materials,
+                      [(s.polygon, s.extinction) for s in world.smoke], meta)
+
+
+def _progress(show: bool):
+    if not show:
+        return nullcontext(None)
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed:.0f}/{task.total:.0f}"),
+                    TimeRemainingColumn(), transient=False)
+
+
+def _join_ranges(parts: list[RangeStream]) -> RangeStream:
+    stamps = np.concatenate([p.stamps for p in parts])
+    # an echo from the end of one chunk can arrive after the first echo of the next: merge by time
+    order = np.argsort(stamps, kind="stable")
+    return RangeStream(stamps[order], np.concatenate([p.sensor for p in parts])[order],
+                       np.concatenate([p.ranges for p in parts])[order])
+
+
+def _join_scans(parts: list[LaserScans]) -> LaserScans:
+    first = parts[0]
+    return LaserScans(np.concatenate([p.stamps for p in parts]), np.concatenate([p.ranges for p in parts]),
+                      first.angle_min, first.angle_increment, first.time_increment, first.scan_time,
+                      first.range_min, first.range_max)
+
+
+def _join_poses(parts: list[PoseStream]) -> PoseStream:
+    return PoseStream(np.concatenate([p.stamps for p in parts]), np.concatenate([p.poses for p in parts]))
