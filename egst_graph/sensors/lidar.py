@@ -35,6 +35,7 @@ _GRAZING_DEG = 75.0
 # enough light back to trigger the receiver: dense smoke reads as a near "surface".
 _SMOKE_BACKSCATTER = 0.5
 _SCANS_PER_CAST = 64  # bounds the temporaries
+_KNOTS_PER_SCAN = 20  # pose samples per revolution (5 ms apart at 10 Hz: below the truth's 10 ms)
 _MAX_GLASS_PANES = 8  # a beam is followed through at most this many transparent surfaces
 
 _REFLECTIVITY = np.array([m.lidar_reflectivity for m in MATERIALS])
@@ -51,22 +52,39 @@ def simulate_lidar(world: World, truth: PoseStream, cfg: LidarConfig, t_start: f
     increment = 2.0 * np.pi / cfg.n_beams
     ranges = np.full((len(stamps), cfg.n_beams), np.inf)
     for lo in range(0, len(stamps), _SCANS_PER_CAST):
-        s = stamps[lo:lo + _SCANS_PER_CAST]
-        beam_times = s[:, None] + np.arange(cfg.n_beams) * time_increment
-        laser = se2.compose(truth.at(beam_times), np.asarray(cfg.mount, float))  # (L, B, 3)
-        ranges[lo:lo + len(s)] = _measure(world, laser, increment, cfg, rng)
+        laser, knots = _beam_poses(truth, stamps[lo:lo + _SCANS_PER_CAST], cfg, scan_time)
+        ranges[lo:lo + len(laser)] = _measure(world, laser, knots, increment, cfg, rng)
     return LaserScans(stamps, ranges, -np.pi, increment, time_increment, scan_time, cfg.min_range, cfg.max_range)
 
 
-def _measure(world: World, laser: np.ndarray, increment: float, cfg: LidarConfig,
+def _beam_poses(truth: PoseStream, stamps: np.ndarray, cfg: LidarConfig,
+                scan_time: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(L, B, 3)`` laser pose of every beam, at ``stamp + j * time_increment``, and the knots ``(L, K + 1, 3)``.
+
+    The laser pose is sampled at knots ``_KNOTS_PER_SCAN`` times per revolution and interpolated
+    linearly between them (one multiply-add per beam instead of a search in the truth stream).
+    Yaw is left unwrapped; only its sine and cosine are used.
+    """
+    knots = se2.compose(truth.at(stamps[:, None] + np.linspace(0.0, scan_time, _KNOTS_PER_SCAN + 1)),
+                        np.asarray(cfg.mount, float))  # (L, K + 1, 3)
+    knots[..., 2] = knots[:, :1, 2] + np.concatenate(
+        [np.zeros((len(stamps), 1)), np.cumsum(se2.wrap(np.diff(knots[..., 2], axis=1)), axis=1)], axis=1)
+    frac = np.arange(cfg.n_beams) * (_KNOTS_PER_SCAN / cfg.n_beams)
+    k = np.minimum(frac.astype(int), _KNOTS_PER_SCAN - 1)
+    w = (frac - k)[None, :, None]
+    return knots[:, k] * (1.0 - w) + knots[:, k + 1] * w, knots
+
+
+def _measure(world: World, laser: np.ndarray, knots: np.ndarray, increment: float, cfg: LidarConfig,
              rng: np.random.Generator) -> np.ndarray:
     """Ranges ``(L, B)`` of scans whose beam j leaves from ``laser[:, j]`` at laser angle ``-pi + j inc``."""
     n_scans, n_beams = laser.shape[:2]
     nominal_yaw = laser[:, 0, 2]
     angles = laser[..., 2] + (-np.pi + np.arange(n_beams) * increment)
-    centres = laser[:, n_beams // 2, :2]
-    spread = np.max(np.linalg.norm(laser[..., :2] - centres[:, None], axis=-1), axis=1)
-    slack = np.max(np.abs(se2.wrap(laser[..., 2] - nominal_yaw[:, None])), axis=1)
+    # Every beam pose lies between two knots, so the knots bound how far the beams stray from the fan.
+    centres = knots[:, knots.shape[1] // 2, :2]
+    spread = np.max(np.hypot(*(knots[..., :2] - centres[:, None]).transpose(2, 0, 1)), axis=1)
+    slack = np.max(np.abs(knots[..., 2] - nominal_yaw[:, None]), axis=1)  # yaw is unwrapped within a scan
     hits = cast_fans(laser[..., :2], angles, nominal_yaw - np.pi, increment, world.segments, cfg.max_range,
                      centres, spread, slack)
     origins, angles = laser[..., :2].reshape(-1, 2), angles.reshape(-1)
@@ -81,8 +99,9 @@ def _measure(world: World, laser: np.ndarray, increment: float, cfg: LidarConfig
         early = scatter < dist
         p_return = np.where(early, _SMOKE_BACKSCATTER, p_return * transmission)
         dist = np.where(early, scatter, dist)
-    returned = rng.random(len(dist)) < p_return
-    r = np.where(returned, dist + rng.normal(scale=cfg.range_noise, size=len(dist)), np.inf)
+    returned = np.flatnonzero(rng.random(len(dist)) < p_return)
+    r = np.full(len(dist), np.inf)
+    r[returned] = dist[returned] + rng.normal(scale=cfg.range_noise, size=len(returned))
     r = np.where(r > cfg.max_range, np.inf, r)
     r = np.where(r < cfg.min_range, -np.inf, r)
     return r.reshape(n_scans, n_beams)

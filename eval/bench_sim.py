@@ -1,0 +1,91 @@
+"""Simulation speed on one core: simulated seconds per wall-clock second.
+
+    .venv/bin/python eval/bench_sim.py [--duration 60] [--repeats 5]
+
+Ultrasonic ring + LiDAR + motion capture in a room of 50 segments (a 7 x 5 m room with two
+round pillars), labels (ideal 720-beam scans at the 3 Hz frame rate) reported separately; the
+median of a few repeats. When ``egst_graph.simulate`` exists, the whole simulator is timed too.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
+    os.environ[_var] = "1"  # one core, before numpy loads its BLAS
+
+import argparse  # noqa: E402
+import importlib.util  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from egst_graph.config import LidarConfig, MocapConfig, SimConfig, UltrasonicConfig  # noqa: E402
+from egst_graph.frames import PoseStream  # noqa: E402
+from egst_graph.sensors import labels, lidar, mocap, ultrasonic  # noqa: E402
+from egst_graph.world import World, circle_segments, material_id, polygon_segments  # noqa: E402
+
+
+def bench_world() -> World:
+    room = polygon_segments(np.array([[0.0, 0.0], [7.0, 0.0], [7.0, 5.0], [0.0, 5.0]]))
+    segs = np.concatenate([room, circle_segments((2.0, 2.0), 0.3, 22), circle_segments((5.0, 3.2), 0.4, 24)])
+    mats = np.array([material_id("plaster")] * 4 + [material_id("wood")] * 22 + [material_id("metal")] * 24)
+    return World("bench-room", segs, mats)
+
+
+def bench_truth(duration: float) -> PoseStream:
+    """A smooth loop through the room's free space at about 0.4 m/s, turning as it goes, 100 Hz."""
+    t = np.arange(0.0, duration + 1.0, 0.01)
+    x = 3.5 + 2.6 * np.sin(0.11 * t)
+    y = 2.5 + 1.6 * np.sin(0.23 * t + 1.0)
+    return PoseStream(t, np.stack([x, y, np.unwrap(0.6 * np.sin(0.3 * t) + 0.2 * t)], axis=1))
+
+
+def median_time(fn: Callable[[], object], repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--duration", type=float, default=60.0, help="simulated seconds per repeat")
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    w, truth, d = bench_world(), bench_truth(args.duration), args.duration
+    us_cfg, lidar_cfg, mocap_cfg = UltrasonicConfig(), LidarConfig(), MocapConfig()
+    rng = np.random.default_rng(0)
+    frame_poses = truth.at(np.arange(0.0, d, 1.0 / us_cfg.cycle_hz))
+    parts = {
+        "ultrasonic (sequential)": lambda: ultrasonic.simulate_ultrasonic(w, truth, us_cfg, 0.0, d, rng),
+        "ultrasonic (grouped)": lambda: ultrasonic.simulate_ultrasonic(
+            w, truth, UltrasonicConfig(schedule="grouped", crosstalk_prob=0.05), 0.0, d, rng),
+        "lidar": lambda: lidar.simulate_lidar(w, truth, lidar_cfg, 0.0, d, rng),
+        "mocap": lambda: mocap.simulate_mocap(truth, mocap_cfg, 0.0, d, rng),
+        "labels (3 Hz x 720 beams)": lambda: labels.ideal_scans(w, frame_poses),
+    }
+    print(f"world: {w.name}, {len(w.segments)} segments; {d:g} s simulated per repeat, median of {args.repeats}")
+    print(f"{'part':34s} {'wall s':>8s} {'x real time':>12s}")
+    wall = {}
+    for name, fn in parts.items():
+        wall[name] = median_time(fn, args.repeats)
+        print(f"{name:34s} {wall[name]:8.4f} {d / wall[name]:12.0f}")
+    sensors = wall["ultrasonic (sequential)"] + wall["lidar"] + wall["mocap"]
+    print(f"{'ultrasonic + lidar + mocap':34s} {sensors:8.4f} {d / sensors:12.0f}   (target >= 500)")
+    with_labels = sensors + wall["labels (3 Hz x 720 beams)"]
+    print(f"{'  ... + labels':34s} {with_labels:8.4f} {d / with_labels:12.0f}")
+    if importlib.util.find_spec("egst_graph.simulate") is not None:
+        from egst_graph.simulate import simulate
+
+        for world_name in ("paper-room", "clutter"):
+            cfg = SimConfig(world=world_name, duration=d, seed=1)
+            t = median_time(lambda: simulate(cfg, progress=False), max(1, args.repeats // 2))
+            print(f"{'egst_graph.simulate ' + world_name:34s} {t:8.4f} {d / t:12.0f}   (everything, labels included)")
+
+
+if __name__ == "__main__":
+    main()
