@@ -10,7 +10,9 @@ A recording is a rosbag2 folder (MCAP by default, sqlite3 also written and read)
   ``geometry_msgs/msg/PoseStamped`` in ``world``, both optional.
 
 The reader takes any such bag, also one recorded on a real robot: the ring geometry comes from
-``/tf_static`` plus the Range fields, else from a :class:`RingConfig`.
+``/tf_static`` plus the Range fields, else from a :class:`RingConfig`. With ``/tf_static``, the
+sensors are the frames below ``base_link`` (chains are composed) that report on the Range topic or
+are named ``us_NN`` (so a dead sensor keeps its place), in natural order.
 
 Ground truth that only the simulator knows (:class:`Truth`) lives INSIDE the bag folder, so it
 travels with it and ROS tools ignore it: ``truth.npz`` (the arrays, plain ``numpy.load`` with no
@@ -593,7 +595,7 @@ def describe(path: str | Path, topics: BagTopics | None = None) -> tuple[list[An
     frames = rec.frames()
     span = us.stamps[-1] - us.stamps[0]
     frame_span = frames[-1].stamp - frames[0].stamp if frames else 0.0
-    summary = Table(show_header=False, title="recording", title_justify="left")
+    summary = Table(show_header=False, title="recording", title_justify="left", box=box.SIMPLE)
     summary.add_column(style="bold")
     summary.add_column()
     geometry_from = topics.tf_static if any(s.topic == topics.tf_static for s in stats) else "default RingConfig"
@@ -608,7 +610,7 @@ def describe(path: str | Path, topics: BagTopics | None = None) -> tuple[list[An
     else:
         s = rec.lidar
         summary.add_row("LiDAR", f"{len(s.stamps)} scans of {s.ranges.shape[1]} beams, {s.range_min:g} to "
-                                 f"{s.range_max:g} m, mount {np.round(rec.lidar_mount, 3).tolist()} (x, y, yaw)")
+                                 f"{s.range_max:g} m, mount (x, y, yaw) {np.round(rec.lidar_mount, 3).tolist()}")
     summary.add_row("mocap", "none" if rec.mocap is None else f"{len(rec.mocap.stamps)} poses")
     summary.add_row("truth", "none (no sidecar)" if truth is None else
                     f"{len(truth.frame_stamps)} frames, {len(truth.segments)} wall segments, "
