@@ -398,3 +398,19 @@ def test_cli_info_on_bad_input(tmp_path: Path) -> None:
     result = runner.invoke(app, ["info", str(tmp_path / "b")], env={"COLUMNS": "120"})
     assert result.exit_code == 2
     assert "/mocap/pose" in result.output and "/ultrasonic/range: topic not in the bag" in result.output
+
+
+def test_tf_chain_is_composed(tmp_path: Path) -> None:
+    """A real robot may mount its sensors on an intermediate frame: base_link -> ring -> us_01."""
+    def tf(parent: str, child: str, x: float, yaw: float):
+        return T["geometry_msgs/msg/TransformStamped"](
+            header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=0), frame_id=parent),
+            child_frame_id=child, transform=T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=x, y=0.0, z=0.3),
+                rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=np.sin(yaw / 2), w=np.cos(yaw / 2))))
+    msg = T["tf2_msgs/msg/TFMessage"](transforms=[tf("ring", "us_01", 0.2, 0.0), tf("base_link", "ring", 0.1, np.pi / 2),
+                                                  tf("base_link", "imu", 0.0, 0.0)])
+    raw_bag(tmp_path / "b", [("/tf_static", "tf2_msgs/msg/TFMessage", 1.0, msg), range_msg(1.0, "us_01")])
+    rec, _ = read_bag(tmp_path / "b")
+    assert rec.ring.frame_ids == ("us_01",)  # imu and ring are frames, not sensors
+    np.testing.assert_allclose(rec.ring.mounts, [[0.1, 0.2, np.pi / 2]], atol=1e-12)
