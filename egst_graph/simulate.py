@@ -15,7 +15,8 @@ import numpy as np
 from egst_graph import __version__
 from egst_graph.bag import TRUTH_VERSION
 from egst_graph.config import SimConfig
-from egst_graph.frames import SCAN_BEAMS, LaserScans, PoseStream, RangeStream, Recording, RingGeometry, Truth, assemble_frames
+from egst_graph.frames import (SCAN_BEAMS, LaserScans, PoseStream, RangeStream, Recording, RingGeometry, Truth,
+                               assemble_frames)
 from egst_graph.robot import random_trajectory
 from egst_graph.sensors.labels import ideal_scans
 from egst_graph.sensors.lidar import simulate_lidar
@@ -31,7 +32,8 @@ _TAIL_S = 1.0  # trajectory beyond the end: the last echoes and LiDAR revolution
 def simulate(cfg: SimConfig, progress: bool = False) -> tuple[Recording, Truth]:
     """Simulate ``cfg.duration`` seconds of ``cfg.world``: the recording and its ground truth."""
     world = make_world(cfg.world, cfg.seed, cfg.conditions)
-    traj_rng, us_rng, lidar_rng, mocap_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(cfg.seed).spawn(4))
+    streams = np.random.SeedSequence(cfg.seed).spawn(4)
+    traj_rng, us_rng, lidar_rng, mocap_rng = (np.random.default_rng(s) for s in streams)
     truth = random_trajectory(world, cfg.robot, cfg.duration + _TAIL_S, traj_rng)
 
     ultrasonic, lidar, mocap = [], [], []

@@ -19,7 +19,8 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from egst_graph.config import ConfigError, _Section, build, load_yaml
-from egst_graph.world import MATERIAL_ID, Smoke, World, material_id, point_segment_distance, points_in_polygon, polygon_segments
+from egst_graph.world import (MATERIAL_ID, Smoke, World, material_id, point_segment_distance, points_in_polygon,
+                              polygon_segments)
 
 CONDITIONS = ("smoke", "glass", "foam", "metal")
 
@@ -36,7 +37,7 @@ WORLDS: dict[str, str] = {
 FORMS = ("floorplan:PATH:WIDTHxHEIGHT (occupancy image, black = occupied, size in metres)",
          "PATH.yaml (polygons with a material each, optional smoke and free_point)")
 
-_PASSAGE = 1.0  # m kept free between furniture and anything else: the robot (0.9 m with clearance) gets by
+_PASSAGE = 1.0  # m kept free around furniture: the robot (0.9 m across with clearance) gets by
 _CHUNK_PAIRS = 1 << 20  # points x segments per distance evaluation
 
 
@@ -477,7 +478,7 @@ def _smoke(scene: _Scene, rng: np.random.Generator) -> None:
     centres = scene.random_free_points(rng, 200)[: 1 if area < 100.0 else 3]
     for centre in centres:
         radius = float(np.clip(rng.uniform(0.25, 0.4) * (hi - lo).min(), 0.8, 4.0))
-        ang = np.sort(rng.uniform(0, 2 * np.pi, 10))
+        ang = (np.arange(10) + rng.uniform(-0.3, 0.3, 10)) * (2 * np.pi / 10)  # star-shaped around the centre
         r = radius * rng.uniform(0.75, 1.25, 10)
         polygon = centre + np.stack([r * np.cos(ang), r * np.sin(ang)], axis=1)
         scene.smoke.append(Smoke(polygon, float(rng.uniform(0.3, 2.0))))  # 1/m: light haze to dense smoke
