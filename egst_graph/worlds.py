@@ -449,15 +449,18 @@ def _glass(scene: _Scene, rng: np.random.Generator) -> None:
 
 
 def _parallel_faces(seg: np.ndarray, chosen: np.ndarray, thickness: float = 0.3) -> np.ndarray:
-    """Segments parallel to, overlapping and within ``thickness`` of any chosen axis-aligned segment."""
+    """Segments parallel to, overlapping and within ``thickness`` of a chosen axis-aligned segment."""
+    # 0: runs along x, 1: along y, -1: oblique (a user's polygon); only axis-aligned walls have faces here
+    axis = np.where(np.isclose(seg[:, 1], seg[:, 3]), 0, np.where(np.isclose(seg[:, 0], seg[:, 2]), 1, -1))
     out = np.zeros(len(seg), bool)
-    horizontal = np.isclose(seg[:, 1], seg[:, 3])
     for k in chosen:
-        h = horizontal[k]
-        along, across = (0, 1) if h else (1, 0)
+        along = axis[k]
+        if along < 0:
+            continue
+        across = 1 - along
         a0, a1 = sorted(seg[k, [along, along + 2]])
         lo, hi = np.minimum(seg[:, along], seg[:, along + 2]), np.maximum(seg[:, along], seg[:, along + 2])
-        out |= (horizontal == h) & (np.abs(seg[:, across] - seg[k, across]) <= thickness) & (lo < a1) & (hi > a0)
+        out |= (axis == along) & (np.abs(seg[:, across] - seg[k, across]) <= thickness) & (lo < a1) & (hi > a0)
     return out
 
 

@@ -216,3 +216,19 @@ def test_yaml_world_errors_name_file_and_key(tmp_path):
         make_world(str(path), 0)
     with pytest.raises(WorldError, match="no such config file"):
         make_world(str(tmp_path / "absent.yaml"), 0)
+
+
+def test_a_glass_partition_is_glass_from_both_rooms():
+    checked = 0
+    for seed in range(12):
+        world = make_world("doorway", seed, ("glass",))
+        seg, glass = world.segments, world.materials == MATERIAL_ID["glass"]
+        vertical = np.isclose(seg[:, 0], seg[:, 2])
+        interior = vertical & (seg[:, 0] > world.bounds[0] + 1e-6) & (seg[:, 0] < world.bounds[2] - 1e-6)
+        for k in np.flatnonzero(interior & glass):  # a partition face: its twin 0.15 m away is glass too
+            lo, hi = sorted(seg[k, [1, 3]])
+            overlap = (np.minimum(seg[:, 1], seg[:, 3]) < hi) & (np.maximum(seg[:, 1], seg[:, 3]) > lo)
+            twin = interior & np.isclose(np.abs(seg[:, 0] - seg[k, 0]), 0.15) & overlap
+            assert np.all(glass[twin]) and twin.any()
+            checked += 1
+    assert checked > 0
