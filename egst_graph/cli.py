@@ -97,3 +97,41 @@ def simulate(
     typer.echo(f"wrote {written}: {cfg.duration:g} s of {cfg.world} (seed {cfg.seed}), {len(truth.frame_stamps)} "
                f"frames, {len(rec.ultrasonic.stamps)} echoes, {len(rec.lidar.stamps)} scans, "
                f"{len(rec.mocap.stamps)} mocap poses")
+
+
+@app.command()
+def train(
+    config: str = typer.Option(..., "--config", help="training YAML, e.g. configs/train_default.yaml"),
+    out: str = typer.Option(..., "--out", help="run folder: checkpoints, model.safetensors + model.json"),
+    resume: bool = typer.Option(False, "--resume", help="continue from the run folder's last checkpoint"),
+) -> None:
+    """Train the learned front end on simulated data (also under torchrun with DDP)."""
+    from pathlib import Path
+
+    from frontend.train import load_config, train as run_training
+
+    if not resume and (Path(out) / "last.safetensors").exists():
+        fail(f"{out}: holds a training run already; pass --resume to continue it or choose another --out")
+    try:
+        run_training(load_config(config), out, resume=resume)
+    except ValueError as err:  # ConfigError, ModelFileError, data and device problems
+        fail(str(err))
+
+
+@app.command()
+def frontend(
+    rec: str = typer.Argument(..., help="a recording (ROS 2 bag folder, .mcap or .db3)"),
+    out: str = typer.Option(..., "--out", help="output folder: trajectory.tum, egst/ bag, run.json"),
+    model: str = typer.Option(None, "--model", help="model file [default: the shipped egst_graph/models/default]"),
+) -> None:
+    """Run the learned front end alone (the paper's pipeline): generated scans and composed odometry."""
+    from egst_graph.bag import read_bag
+    from frontend.run import run_frontend
+
+    try:
+        recording, _ = read_bag(rec)
+        run = run_frontend(recording, out, model)
+    except ValueError as err:  # BagError, GeometryMismatch, ModelFileError
+        fail(str(err))
+    t = run["timings"]["frontend"]
+    typer.echo(f"wrote {out}: {run['frames']} frames, front end {t['median_ms']:.1f} ms per frame (median)")

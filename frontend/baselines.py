@@ -1,0 +1,117 @@
+"""What the learned front end is measured against: classical answers from the same readings.
+
+Scans: the raw readings as points on the sensor axes, and three classical interpolations of
+them into 720 beams. Motion: zero motion, and kiss-icp odometry over consecutive scans.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from egst_graph import se2
+from egst_graph.frames import SCAN_BEAMS, RingGeometry, scan_angles
+from frontend.window import ECHO
+
+
+def raw_points(state: np.ndarray, rng: np.ndarray, geometry: RingGeometry) -> list[np.ndarray]:
+    """Per frame, the echoes as points on their sensor axes in ``base_link``: ``(P_f, 2)`` each."""
+    xy = _echo_xy(state, rng, geometry)
+    return [p[np.isfinite(p[:, 0])] for p in xy]
+
+
+def _polar(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return np.hypot(points[..., 0], points[..., 1]), np.arctan2(points[..., 1], points[..., 0])
+
+
+def _beam_offsets(geometry: RingGeometry) -> np.ndarray:
+    """(720, N) wrapped angle from each beam to each sensor's axis."""
+    return se2.wrap(scan_angles()[:, None] - geometry.mounts[None, :, 2])
+
+
+def nearest_sensor_scan(state: np.ndarray, rng: np.ndarray, geometry: RingGeometry) -> np.ndarray:
+    """Each beam copies the range (from the robot centre) of its nearest sensor's echo."""
+    r, _ = _polar(_echo_xy(state, rng, geometry))
+    nearest = np.argmin(np.abs(_beam_offsets(geometry)), axis=1)
+    return r[:, nearest]
+
+
+def arc_scan(state: np.ndarray, rng: np.ndarray, geometry: RingGeometry) -> np.ndarray:
+    """The classical sonar model: an echo says "the nearest surface in my cone is at r", so paint
+    r over the whole cone and let each beam take the smallest arc that covers it."""
+    r, _ = _polar(_echo_xy(state, rng, geometry))
+    inside = np.abs(_beam_offsets(geometry)) <= geometry.fov / 2  # (720, N)
+    return np.min(np.where(inside[None], r[:, None, :], np.inf), axis=2)
+
+
+def linear_scan(state: np.ndarray, rng: np.ndarray, geometry: RingGeometry) -> np.ndarray:
+    """Ranges interpolated linearly in angle between the echo points of neighbouring sensors; a
+    beam next to a sensor without an echo copies the echoing neighbour up to half the spacing."""
+    r, a = _polar(_echo_xy(state, rng, geometry))
+    order = np.argsort(se2.wrap(geometry.mounts[:, 2]))
+    r, a = r[:, order], se2.wrap(geometry.mounts[order, 2])[None].repeat(len(r), 0)
+    beams = scan_angles()
+    out = np.full((len(r), SCAN_BEAMS), np.inf)
+    n = r.shape[1]
+    for i in range(n):
+        j = (i + 1) % n
+        span = se2.wrap(a[0, j] - a[0, i]) % (2 * np.pi)
+        u = (se2.wrap(beams - a[0, i]) % (2 * np.pi)) / span  # 0 at sensor i, 1 at sensor j
+        sel = u < 1.0
+        ri, rj = r[:, i:i + 1], r[:, j:j + 1]
+        both = np.isfinite(ri) & np.isfinite(rj)
+        val = np.where(both, ri + u[sel] * (rj - ri),
+                       np.where(np.isfinite(ri) & (u[sel] <= 0.5), ri,
+                                np.where(np.isfinite(rj) & (u[sel] > 0.5), rj, np.inf)))
+        out[:, sel] = val
+    return out
+
+
+def _echo_xy(state: np.ndarray, rng: np.ndarray, geometry: RingGeometry) -> np.ndarray:
+    """(F, N, 2) echo points in ``base_link``; nan where there is no echo."""
+    m = geometry.mounts
+    echo = state == ECHO
+    x = np.where(echo, m[:, 0] + rng * np.cos(m[:, 2]), np.nan)
+    y = np.where(echo, m[:, 1] + rng * np.sin(m[:, 2]), np.nan)
+    xy = np.stack([x, y], -1)
+    return xy
+
+
+CLASSICAL = {"nearest-sensor": nearest_sensor_scan, "arc-min": arc_scan, "linear": linear_scan}
+
+
+def _nan_to_inf(r: np.ndarray) -> np.ndarray:
+    return np.where(np.isnan(r), np.inf, r)
+
+
+def classical_scans(state: np.ndarray, rng: np.ndarray, geometry: RingGeometry) -> dict[str, np.ndarray]:
+    """Every classical interpolation of frames ``(F, N)``: name -> ``(F, 720)`` (``+inf`` = nothing)."""
+    return {name: _nan_to_inf(f(state, rng, geometry)) for name, f in CLASSICAL.items()}
+
+
+def kiss_icp_motions(scans: np.ndarray, voxel_size: float = 0.1, max_range: float = 5.0) -> np.ndarray:
+    """Relative motions ``(F, 3)`` from kiss-icp over consecutive 720-beam scans (planar, z = 0).
+
+    Frames with fewer than a handful of points cannot be registered; kiss-icp then keeps its
+    constant-velocity prediction, as it would on a real robot.
+    """
+    from kiss_icp.config import load_config
+    from kiss_icp.kiss_icp import KissICP
+
+    cfg = load_config(None)
+    cfg.mapping.voxel_size = voxel_size
+    cfg.data.max_range = max_range
+    cfg.data.min_range = 0.0
+    cfg.data.deskew = False
+    odom = KissICP(cfg)
+    angles = scan_angles(scans.shape[1])
+    poses = np.zeros((len(scans), 3))
+    for f, r in enumerate(scans):
+        keep = np.isfinite(r) & (r > 0) & (r <= max_range)
+        pts = np.column_stack([r[keep] * np.cos(angles[keep]), r[keep] * np.sin(angles[keep]), np.zeros(keep.sum())])
+        if len(pts) >= 5:
+            odom.register_frame(pts, np.zeros(len(pts)))
+        else:
+            odom.last_pose = odom.last_pose @ odom.last_delta
+        t = odom.last_pose
+        poses[f] = (t[0, 3], t[1, 3], np.arctan2(t[1, 0], t[0, 0]))
+    return se2.relative_chain(poses)

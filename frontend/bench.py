@@ -1,0 +1,144 @@
+"""Held-out benchmark of front-end models against the baselines (prints numbers; not a test).
+
+    python -m frontend.bench --model egst_graph/models/default --model runs/k3/model [--json out.json]
+
+Test recordings use world seeds no model trained or calibrated on (``data.SPLIT_SEED_BASE``),
+in four groups: the paper-room family and the varied worlds, each clean and with smoke, glass
+and foam together. Numbers are SPEC section 4: scan Chamfer and MHD in ``base_link`` (beams
+beyond 5 m left out of both sides), per-beam range MAE where the scan is confident, relative
+pose error per frame (median translation in mm and yaw in degrees), NEES and the fraction
+inside the 95 % chi-square bound, and batch-1 inference time on one CPU thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from eval.metrics import chamfer_mhd, consistency, scan_errors, scan_points
+from frontend.baselines import classical_scans, kiss_icp_motions, raw_points
+from frontend.data import PAPER_FAMILY, DataConfig, FrameData, build_split
+from frontend.inference import FrontEnd, rollout
+
+GROUPS = {"paper-room family": PAPER_FAMILY,
+          "varied worlds": ("l-room", "corridor", "doorway", "cylinders", "clutter")}
+
+
+def test_sets(seeds: int, cache_dir: str) -> dict[str, FrameData]:
+    sets = {}
+    for group, worlds in GROUPS.items():
+        for label, prob in (("clean", 0.0), ("smoke+glass+foam", 1.0)):
+            cfg = DataConfig(worlds=worlds, test_seeds=seeds, condition_prob=prob, cache_dir=cache_dir)
+            sets[f"{group}, {label}"] = build_split(cfg, "test")
+    return sets
+
+
+def _scan_numbers(pred: np.ndarray, data: FrameData, confident: np.ndarray | None = None) -> dict[str, float]:
+    truth = data.scan.astype(np.float64)
+    chamfer, mhd = scan_errors(pred, truth)
+    hit = np.isfinite(truth)
+    use = np.isfinite(pred) & hit if confident is None else confident & hit
+    return {"chamfer_m": float(np.nanmedian(chamfer)), "mhd_m": float(np.nanmedian(mhd)),
+            "range_mae_m": float(np.mean(np.abs(pred[use] - truth[use]))) if use.any() else float("nan"),
+            "beams_reported": float(np.mean(np.isfinite(pred)))}
+
+
+def _raw_numbers(data: FrameData, geometry) -> dict[str, float]:
+    truth = data.scan.astype(np.float64)
+    pts = raw_points(data.state, data.range, geometry)
+    out = np.array([chamfer_mhd(p, scan_points(t)) for p, t in zip(pts, truth)])
+    return {"chamfer_m": float(np.nanmedian(out[:, 0])), "mhd_m": float(np.nanmedian(out[:, 1]))}
+
+
+def _motion_numbers(pred: np.ndarray, data: FrameData, cov: np.ndarray | None = None) -> dict[str, float]:
+    valid = data.index > 0
+    e = pred[valid] - data.motion_true[valid]
+    out = {"translation_mm": float(1000 * np.median(np.hypot(e[:, 0], e[:, 1]))),
+           "yaw_deg": float(np.degrees(np.median(np.abs(np.angle(np.exp(1j * e[:, 2]))))))}
+    if cov is not None:
+        c = consistency(pred[valid], cov[valid], data.motion_true[valid])
+        out.update(nees=c.nees_mean, inside_95=c.inside_95)
+    return out
+
+
+def _per_recording(data: FrameData, fn) -> np.ndarray:
+    """Apply ``fn(scans of one recording) -> (T, 3)`` recording by recording, in data order."""
+    out = np.zeros((len(data), 3))
+    for r in range(len(data.meta)):
+        idx = np.flatnonzero(data.rec == r)
+        idx = idx[np.argsort(data.index[idx])]
+        out[idx] = fn(idx)
+    return out
+
+
+def inference_ms(front: FrontEnd, n: int = 200) -> dict[str, float]:
+    """Batch-1 ``FrontEnd.step`` wall time on one thread, over ``n`` frames of a toy recording."""
+    from frontend.synthetic import toy_recording
+
+    frames = toy_recording(0, n / 3.0 + 2.0)[0].frames()[:n]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    front.reset()
+    times = []
+    for frame in frames:
+        t0 = time.perf_counter()
+        front.step(frame)
+        times.append(1000 * (time.perf_counter() - t0))
+    torch.set_num_threads(threads)
+    front.reset()
+    return {"median_ms": float(np.median(times)), "p95_ms": float(np.percentile(times, 95))}
+
+
+def bench(models: dict[str, FrontEnd], sets: dict[str, FrameData]) -> dict[str, dict]:
+    report: dict[str, dict] = {}
+    geometry = next(iter(models.values())).geometry
+    for name, data in sets.items():
+        rows: dict[str, dict] = {"raw readings (points)": _raw_numbers(data, geometry)}
+        for cname, scans in classical_scans(data.state, data.range, geometry).items():
+            rows[f"classical {cname}"] = _scan_numbers(scans, data)
+        rows["zero motion"] = _motion_numbers(np.zeros((len(data), 3)), data)
+        for mname, front in models.items():
+            out = rollout(front.net, data, front.threshold)
+            rows[f"{mname} scan"] = _scan_numbers(out.scan, data, out.confidence >= front.threshold)
+            rows[f"{mname} pose head"] = _motion_numbers(out.rel_pose, data, front.temperature * out.rel_cov)
+            rows[f"{mname} + kiss-icp"] = _motion_numbers(
+                _per_recording(data, lambda idx: kiss_icp_motions(out.scan[idx].astype(np.float64))), data)
+        report[name] = {"frames": len(data), "recordings": len(data.meta), "rows": rows}
+    return report
+
+
+def print_report(report: dict[str, dict]) -> None:
+    cols = ["chamfer_m", "mhd_m", "range_mae_m", "beams_reported", "translation_mm", "yaw_deg", "nees", "inside_95"]
+    for name, block in report.items():
+        print(f"\n## {name} ({block['recordings']} recordings, {block['frames']} frames)")
+        print(f"{'':34s}" + "".join(f"{c:>15s}" for c in cols))
+        for row, vals in block["rows"].items():
+            print(f"{row:34s}" + "".join(f"{vals[c]:15.3f}" if c in vals else f"{'':15s}" for c in cols))
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description="held-out benchmark of front-end models")
+    p.add_argument("--model", action="append", default=None, help="model file (repeat); default: shipped model")
+    p.add_argument("--seeds", type=int, default=3, help="test world seeds per world and group")
+    p.add_argument("--cache", default="runs/cache")
+    p.add_argument("--json", default=None, help="also write the numbers here")
+    a = p.parse_args(argv)
+    paths = a.model or [None]
+    models = {(str(m) if m else "default"): FrontEnd.load(m) for m in paths}
+    sets = test_sets(a.seeds, a.cache)
+    timing = {n: inference_ms(f) for n, f in models.items()}
+    report = bench(models, sets)
+    print_report(report)
+    for n, t in timing.items():
+        print(f"\n{n}: inference {t['median_ms']:.2f} ms per frame median ({t['p95_ms']:.2f} p95), batch 1, 1 thread")
+    if a.json:
+        Path(a.json).write_text(json.dumps({"groups": report, "inference": timing}, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
