@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from egst_graph.raycast import Hits, cast
+from numba import njit
+
+from egst_graph.raycast import Hits
 
 _TWO_PI = 2.0 * np.pi
 
@@ -55,39 +57,41 @@ def cast_fans(
     seg_ids = np.flatnonzero(keep)
     near = segments[keep]
     fan, seg, first, count = _candidate_intervals(centres, spread, slack, start, step, n_rays, near, max_range)
-    ray, seg = _expand(fan, seg, first, count, n_rays)
     dx, dy = np.cos(angles).reshape(-1), np.sin(angles).reshape(-1)
-    px, py = origins[..., 0].reshape(-1), origins[..., 1].reshape(-1)
-    ax, ay = near[:, 0], near[:, 1]
-    ex, ey = near[:, 2] - ax, near[:, 3] - ay
-    # The pairs in float32 (half the memory traffic), with a little tolerance at segment ends so a
-    # ray through a shared vertex cannot slip between two segments; the winners are redone in float64.
-    rays32 = np.stack([px, py, dx, dy], axis=1).astype(np.float32)
-    segs32 = np.stack([ax, ay, ex, ey], axis=1).astype(np.float32)
-    t = _intersect(np.take(rays32, ray, axis=0), np.take(segs32, seg, axis=0), tol=1e-5)
-    # Nearest pair per ray in one pass: positive float32 bits order like integers, so pack the
-    # distance above the segment index and take the integer minimum.
-    key = np.full(n_fans * n_rays, np.int64(np.float32(np.inf).view(np.int32)) << 32)
-    np.minimum.at(key, ray, (t.view(np.int32).astype(np.int64) << 32) | seg)
-    hit = np.flatnonzero(np.isfinite((key >> 32).astype(np.int32).view(np.float32)))
-    s = (key[hit] & 0xFFFFFFFF).astype(np.int64)
-    exact = _intersect(np.stack([px[hit], py[hit], dx[hit], dy[hit]], axis=1), np.stack([ax, ay, ex, ey], axis=1)[s])
+    px, py = np.ascontiguousarray(origins[..., 0]).reshape(-1), np.ascontiguousarray(origins[..., 1]).reshape(-1)
     dist = np.full(n_fans * n_rays, np.inf)
     seg_of = np.full(n_fans * n_rays, -1, dtype=np.int64)
-    dist[hit], seg_of[hit] = exact, seg_ids[s]
-    # A winner that float64 rejects (a ray grazing past a lone segment end, within the tolerance):
-    # recast those few rays exactly.
-    redo = hit[~np.isfinite(exact)]
-    if len(redo):
-        again = cast(np.stack([px[redo], py[redo]], axis=1), angles.reshape(-1)[redo], near, max_range)
-        dist[redo], seg_of[redo] = again.distance, np.where(again.segment >= 0, seg_ids[again.segment], -1)
+    _nearest_in_runs(fan * n_rays + first, count, seg, px, py, dx, dy, near, dist, seg_of)
     seg_of[dist > max_range] = -1
     dist[dist > max_range] = np.inf
     hit = np.flatnonzero(seg_of >= 0)
-    e = segments[seg_of[hit], 2:] - segments[seg_of[hit], :2]
+    e = near[seg_of[hit], 2:] - near[seg_of[hit], :2]
     cos_inc = np.zeros(n_fans * n_rays)
     cos_inc[hit] = np.abs(dx[hit] * e[:, 1] - dy[hit] * e[:, 0]) / np.hypot(e[:, 0], e[:, 1])
+    seg_of[hit] = seg_ids[seg_of[hit]]
     return Hits(dist.reshape(shape), seg_of.reshape(shape), cos_inc.reshape(shape))
+
+
+@njit(cache=True, nogil=True)
+def _nearest_in_runs(first_ray, count, seg, px, py, dx, dy, segments, dist, seg_of):  # pragma: no cover (jit)
+    """For each run of rays ``first_ray[i] .. + count[i] - 1`` and its segment ``seg[i]``: keep every
+    ray's nearest hit in ``dist`` / ``seg_of`` (the same arithmetic as ``raycast.cast``)."""
+    for i in range(first_ray.shape[0]):
+        s = seg[i]
+        ax, ay = segments[s, 0], segments[s, 1]
+        ex, ey = segments[s, 2] - ax, segments[s, 3] - ay
+        for r in range(first_ray[i], first_ray[i] + count[i]):
+            denom = dx[r] * ey - dy[r] * ex
+            if denom == 0.0:
+                continue
+            qx, qy = ax - px[r], ay - py[r]
+            t = (qx * ey - qy * ex) / denom
+            if t <= 1e-9 or t >= dist[r]:
+                continue
+            u = (qx * dy[r] - qy * dx[r]) / denom
+            if 0.0 <= u <= 1.0:
+                dist[r] = t
+                seg_of[r] = s
 
 
 def _near_segments(centres: np.ndarray, reach: float, segments: np.ndarray) -> np.ndarray:
@@ -145,27 +149,6 @@ def _candidate_intervals(centres, spread, slack, start, step, n_rays, segments, 
         firsts.append(f0[fi, si])
         counts.append(c0[fi, si])
     return np.concatenate(fans), np.concatenate(segs), np.concatenate(firsts), np.concatenate(counts)
-
-
-def _expand(fan, seg, first, count, n_rays):
-    """Flat ray index and segment index of every candidate pair (runs do not wrap)."""
-    offsets = np.cumsum(count) - count
-    ray = np.repeat(fan * n_rays + first - offsets, count) + np.arange(int(count.sum()))
-    return ray, np.repeat(seg, count)
-
-
-def _intersect(rays: np.ndarray, segs: np.ndarray, tol: float = 0.0) -> np.ndarray:
-    """Distance along each ray ``p + t d`` (rows px, py, dx, dy) to its paired segment ``a + u e``
-    (rows ax, ay, ex, ey), ``inf`` where it misses."""
-    px, py, dx, dy = rays.T
-    ax, ay, ex, ey = segs.T
-    ax, ay = ax - px, ay - py
-    denom = dx * ey - dy * ex
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (ax * ey - ay * ex) / denom
-        u = (ax * dy - ay * dx) / denom
-    valid = (t > (0.0 if tol else 1e-9)) & (u >= -tol) & (u <= 1.0 + tol)
-    return np.where(valid, t, np.inf)
 
 
 def _centre_segment_distance(p0x, p0y, p1x, p1y) -> np.ndarray:
