@@ -23,6 +23,7 @@ from egst_graph.world import World, point_segment_distance
 
 _MAX_CELLS = 250_000  # planner grid size cap: a 40 x 18 m floor plan gets 5.6 cm cells
 _SLACK = 1.0  # cells of extra margin in the planner; the exact leg check has the last word
+_SAMPLES_PER_PASS = 1 << 18  # poses evaluated at once: a day at 100 Hz stays in bounded temporaries
 _MODES = ("forward", "strafe", "turn")  # how the heading behaves on a leg
 _MODE_PROB = (0.4, 0.35, 0.25)
 
@@ -97,10 +98,12 @@ def _profile(u: np.ndarray, alpha: np.ndarray) -> np.ndarray:
 
 
 class _Moves:
-    """The chain of moves so far; each starts where and when the previous one ended, at rest."""
+    """The chain of moves so far; each starts where and when the previous one ended, at rest.
 
-    # one row per move: start time, duration, x0, y0, x1, y1, yaw0, yaw1 (unwrapped: a spin may exceed pi),
-    # accelerating fraction of the position profile, and of the yaw profile
+    One row per move: start time, duration, x0, y0, x1, y1, yaw0, yaw1 (unwrapped: a spin may pass pi),
+    the accelerating fraction of the position profile and that of the yaw profile.
+    """
+
     def __init__(self, xy: np.ndarray, yaw: float, cfg: RobotConfig) -> None:
         self.xy, self.yaw, self.t, self.cfg = xy.copy(), yaw, 0.0, cfg
         self.rows: list[tuple[float, ...]] = []
@@ -145,13 +148,15 @@ class _Moves:
         if not self.rows:
             return np.tile(np.r_[self.xy, se2.wrap(self.yaw)], (len(stamps), 1))
         m = np.array(self.rows)
-        k = np.clip(np.searchsorted(m[:, 0], stamps, side="right") - 1, 0, len(m) - 1)
-        t0, duration, xy0, xy1, yaw0, yaw1, a_xy, a_yaw = (m[k, 0], m[k, 1], m[k, 2:4], m[k, 4:6], m[k, 6], m[k, 7],
-                                                           m[k, 8], m[k, 9])
-        u = np.clip((stamps - t0) / duration, 0.0, 1.0)
-        xy = xy0 + _profile(u, a_xy)[:, None] * (xy1 - xy0)
-        yaw = yaw0 + _profile(u, a_yaw) * (yaw1 - yaw0)
-        return np.concatenate([xy, se2.wrap(yaw)[:, None]], axis=1)
+        out = np.empty((len(stamps), 3))
+        for lo in range(0, len(stamps), _SAMPLES_PER_PASS):
+            t = stamps[lo:lo + _SAMPLES_PER_PASS]
+            k = np.clip(np.searchsorted(m[:, 0], t, side="right") - 1, 0, len(m) - 1)
+            u = np.clip((t - m[k, 0]) / m[k, 1], 0.0, 1.0)
+            xy = m[k, 2:4] + _profile(u, m[k, 8])[:, None] * (m[k, 4:6] - m[k, 2:4])
+            yaw = m[k, 6] + _profile(u, m[k, 9]) * (m[k, 7] - m[k, 6])
+            out[lo:lo + len(t)] = np.concatenate([xy, se2.wrap(yaw)[:, None]], axis=1)
+        return out
 
 
 # --- where to go: a grid planner, then straight legs checked exactly ---------------------------------------
@@ -219,7 +224,8 @@ class _Planner:
         ix, iy = self._cell(xy)
         if self.index[iy, ix] >= 0:
             return int(self.index[iy, ix])
-        if len(self.cells) == 0:  # a start squeezed between walls; the exact leg check decides
+        # off the grid's free cells (a start near a wall): the nearest one, if the exact leg check agrees
+        if len(self.cells) == 0:  # no cell keeps the margin anywhere (a closet)
             return None
         d = np.hypot(self.cells[:, 0] - iy, self.cells[:, 1] - ix)
         return int(np.argmin(d))
@@ -230,7 +236,7 @@ def _sample_segments(segments: np.ndarray, spacing: float) -> np.ndarray:
     length = np.linalg.norm(segments[:, 2:] - segments[:, :2], axis=1)
     n = np.ceil(length / spacing).astype(int) + 1
     seg = np.repeat(np.arange(len(segments)), n)
-    t = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n - 1, n)
+    t = (np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(np.maximum(n - 1, 1), n)
     return segments[seg, :2] + t[:, None] * (segments[seg, 2:] - segments[seg, :2])
 
 
