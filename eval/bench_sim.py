@@ -42,13 +42,15 @@ def bench_truth(duration: float) -> PoseStream:
     return PoseStream(t, np.stack([x, y, np.unwrap(0.6 * np.sin(0.3 * t) + 0.2 * t)], axis=1))
 
 
-def median_time(fn: Callable[[], object], repeats: int) -> float:
-    times = []
+def median_time(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
+    """Median wall-clock and CPU seconds of ``fn`` (CPU time is the fair figure on a shared machine)."""
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+        wall.append(time.perf_counter() - w0)
+        cpu.append(time.process_time() - c0)
+    return float(np.median(wall)), float(np.median(cpu))
 
 
 def main() -> None:
@@ -69,22 +71,25 @@ def main() -> None:
         "labels (3 Hz x 720 beams)": lambda: labels.ideal_scans(w, frame_poses),
     }
     print(f"world: {w.name}, {len(w.segments)} segments; {d:g} s simulated per repeat, median of {args.repeats}")
-    print(f"{'part':34s} {'wall s':>8s} {'x real time':>12s}")
-    wall = {}
+    print(f"{'part':34s} {'wall s':>8s} {'x real time':>12s} {'cpu s':>8s} {'x real (cpu)':>13s}")
+
+    def row(name: str, wall: float, cpu: float, note: str = "") -> None:
+        print(f"{name:34s} {wall:8.4f} {d / wall:12.0f} {cpu:8.4f} {d / cpu:13.0f}  {note}")
+
+    times = {}
     for name, fn in parts.items():
-        wall[name] = median_time(fn, args.repeats)
-        print(f"{name:34s} {wall[name]:8.4f} {d / wall[name]:12.0f}")
-    sensors = wall["ultrasonic (sequential)"] + wall["lidar"] + wall["mocap"]
-    print(f"{'ultrasonic + lidar + mocap':34s} {sensors:8.4f} {d / sensors:12.0f}   (target >= 500)")
-    with_labels = sensors + wall["labels (3 Hz x 720 beams)"]
-    print(f"{'  ... + labels':34s} {with_labels:8.4f} {d / with_labels:12.0f}")
+        times[name] = median_time(fn, args.repeats)
+        row(name, *times[name])
+    sensors = np.sum([times[k] for k in ("ultrasonic (sequential)", "lidar", "mocap")], axis=0)
+    row("ultrasonic + lidar + mocap", *sensors, "(target >= 500)")
+    row("  ... + labels", *(sensors + times["labels (3 Hz x 720 beams)"]))
     if importlib.util.find_spec("egst_graph.simulate") is not None:
         from egst_graph.simulate import simulate
 
         for world_name in ("paper-room", "clutter"):
             cfg = SimConfig(world=world_name, duration=d, seed=1)
             t = median_time(lambda: simulate(cfg, progress=False), max(1, args.repeats // 2))
-            print(f"{'egst_graph.simulate ' + world_name:34s} {t:8.4f} {d / t:12.0f}   (everything, labels included)")
+            row("egst_graph.simulate " + world_name, *t, "(trajectory, sensors, labels, frames)")
 
 
 if __name__ == "__main__":

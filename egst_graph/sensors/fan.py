@@ -4,8 +4,10 @@ Every sensor here casts fans: a LiDAR revolution (720 beams), a label scan (720 
 robot centre), one ultrasonic ping (the rays across its cone). A ray can only hit a segment that
 lies inside the angular interval the segment covers as seen from the fan's centre, so instead of
 testing every ray against every segment (``raycast.cast``), this module lists, per fan and
-segment, the few beam indices whose direction falls inside that interval and intersects only
-those pairs. In a room a beam then meets 1 to 3 candidate segments instead of all of them.
+segment, the run of beam indices whose direction falls inside that interval (numpy, over all
+fans and segments at once), and a small compiled loop intersects only those pairs, in float64
+with the arithmetic of ``raycast.cast``. In a room a beam then meets 1 to 3 candidate segments
+instead of all of them.
 
 A fan may be imperfect: its rays' origins may lie up to ``spread`` from the centre (the LiDAR
 moves during a revolution) and their angles may deviate up to ``slack`` from the nominal
@@ -16,7 +18,6 @@ that keeps the result exact: the answer equals ``raycast.cast`` ray by ray.
 from __future__ import annotations
 
 import numpy as np
-
 from numba import njit
 
 from egst_graph.raycast import Hits
@@ -73,7 +74,7 @@ def cast_fans(
 
 
 @njit(cache=True, nogil=True)
-def _nearest_in_runs(first_ray, count, seg, px, py, dx, dy, segments, dist, seg_of):  # pragma: no cover (jit)
+def _nearest_in_runs(first_ray, count, seg, px, py, dx, dy, segments, dist, seg_of):
     """For each run of rays ``first_ray[i] .. + count[i] - 1`` and its segment ``seg[i]``: keep every
     ray's nearest hit in ``dist`` / ``seg_of`` (the same arithmetic as ``raycast.cast``)."""
     for i in range(first_ray.shape[0]):
@@ -105,7 +106,10 @@ def _near_segments(centres: np.ndarray, reach: float, segments: np.ndarray) -> n
 
 
 def _candidate_intervals(centres, spread, slack, start, step, n_rays, segments, max_range):
-    """Per (fan, segment): the run of ray indices ``first .. first + count - 1`` (mod R) that may hit it."""
+    """Runs of ray indices ``first .. first + count - 1`` of ``fan`` that may hit ``seg``.
+
+    A run never wraps past the fan's last ray: a circular fan's run that would is split in two.
+    """
     p0x = segments[None, :, 0] - centres[:, 0:1]  # (F, S) endpoints seen from the centre
     p0y = segments[None, :, 1] - centres[:, 1:2]
     p1x = segments[None, :, 2] - centres[:, 0:1]

@@ -61,18 +61,18 @@ def _beam_poses(truth: PoseStream, stamps: np.ndarray, cfg: LidarConfig,
                 scan_time: float) -> tuple[np.ndarray, np.ndarray]:
     """``(L, B, 3)`` laser pose of every beam, at ``stamp + j * time_increment``, and the knots ``(L, K + 1, 3)``.
 
-    The laser pose is sampled at knots ``_KNOTS_PER_SCAN`` times per revolution and interpolated
-    linearly between them (one multiply-add per beam instead of a search in the truth stream).
-    Yaw is left unwrapped; only its sine and cosine are used.
+    The laser pose is sampled at ``K + 1`` knots per revolution and interpolated linearly between
+    them (a broadcast multiply-add instead of a search in the truth stream for every beam). Yaw is
+    unwrapped along the knots; only its sine and cosine are used.
     """
-    knots = se2.compose(truth.at(stamps[:, None] + np.linspace(0.0, scan_time, _KNOTS_PER_SCAN + 1)),
-                        np.asarray(cfg.mount, float))  # (L, K + 1, 3)
+    per_knot = -(-cfg.n_beams // _KNOTS_PER_SCAN)
+    knot_times = np.arange(_KNOTS_PER_SCAN + 1) * (per_knot * scan_time / cfg.n_beams)
+    knots = se2.compose(truth.at(stamps[:, None] + knot_times), np.asarray(cfg.mount, float))
     knots[..., 2] = knots[:, :1, 2] + np.concatenate(
         [np.zeros((len(stamps), 1)), np.cumsum(se2.wrap(np.diff(knots[..., 2], axis=1)), axis=1)], axis=1)
-    frac = np.arange(cfg.n_beams) * (_KNOTS_PER_SCAN / cfg.n_beams)
-    k = np.minimum(frac.astype(int), _KNOTS_PER_SCAN - 1)
-    w = (frac - k)[None, :, None]
-    return knots[:, k] * (1.0 - w) + knots[:, k + 1] * w, knots
+    w = (np.arange(per_knot) / per_knot)[None, None, :, None]
+    beams = knots[:, :-1, None] * (1.0 - w) + knots[:, 1:, None] * w  # (L, K, per_knot, 3)
+    return beams.reshape(len(stamps), -1, 3)[:, :cfg.n_beams], knots
 
 
 def _measure(world: World, laser: np.ndarray, knots: np.ndarray, increment: float, cfg: LidarConfig,
