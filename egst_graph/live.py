@@ -17,12 +17,14 @@ offline (``egst map``).
 from __future__ import annotations
 
 import queue
+import signal
 import sys
 import threading
 import time
 from array import array
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -33,6 +35,7 @@ from pydantic import Field
 from egst_graph.config import _Section
 from egst_graph.driver import TimedFrame
 from egst_graph.frames import FrontendStep, RangeStream, Recording, RingGeometry, UltrasonicFrame
+from egst_graph.outputs import StageTimer, write_run_json, write_tum
 
 
 class LiveConfig(_Section):
@@ -161,14 +164,17 @@ class LiveSession:
         self.stamps = array("d")
         self.latency_ms = array("d")  # every frame's, for run.json and the flatness check (8 bytes a frame)
         self._recent: deque[tuple[float, float]] = deque(maxlen=cfg.latency_window)  # (wall time, latency ms)
+        self.timer = StageTimer()
         self._t_start = time.time()
         self._last_refresh = self._last_status = time.perf_counter()
 
     # --- per frame ---------------------------------------------------------------------------
 
     def step(self, tf: TimedFrame) -> LivePose:
-        step = self.frontend.step(tf.frame)
-        pose = np.asarray(self.mapper.step(step).pose, float)
+        with self.timer.stage("frontend"):
+            step = self.frontend.step(tf.frame)
+        with self.timer.stage("mapper"):
+            pose = np.asarray(self.mapper.step(step).pose, float)
         latency = time.perf_counter() - tf.received
         self.stamps.append(tf.frame.stamp)
         self.latency_ms.append(latency * 1e3)
@@ -197,8 +203,6 @@ class LiveSession:
 
     def refresh(self) -> None:
         """Write trajectory.tum, the map and run.json as they stand now (each atomically)."""
-        from egst_graph.outputs import write_run_json
-
         if len(self.stamps):
             self._write_trajectory()
             self.mapper.grid.save(self.out_dir)
@@ -206,8 +210,6 @@ class LiveSession:
 
     def finish(self) -> dict[str, Any]:
         """Final optimisation and outputs (and the recording, if asked for); returns the run summary."""
-        from egst_graph.outputs import write_run_json
-
         if self._recorder is not None and len(self._recorder.stamps):
             from egst_graph.bag import write_bag
 
@@ -224,8 +226,6 @@ class LiveSession:
         return summary
 
     def _write_trajectory(self) -> np.ndarray:
-        from egst_graph.outputs import write_tum
-
         traj = np.asarray(self.mapper.trajectory(), float)
         write_tum(self.out_dir / "trajectory.tum", np.array(self.stamps, float)[:len(traj)], traj)
         return traj
@@ -237,7 +237,7 @@ class LiveSession:
         out: dict[str, Any] = {
             "command": "egst live", **self.meta, "started": self._t_start, "frames": n,
             "rate_hz": (n - 1) / duration if duration > 0 else None,
-            "latency_ms": latency_figures(lat), "errors": self._errors(),
+            "latency_ms": latency_figures(lat), "stages": self.timer.summary(), "errors": self._errors(),
         }
         if self.record is not None:
             out["record"] = str(self.record)
@@ -267,3 +267,35 @@ def latency_figures(ms: np.ndarray, windows: int = 4) -> dict[str, Any]:
     parts = np.array_split(ms, min(windows, len(ms)))
     return {"median": float(np.median(ms)), "p95": float(np.percentile(ms, 95)), "max": float(ms.max()),
             "median_by_quarter": [float(np.median(p)) for p in parts]}
+
+
+@contextmanager
+def stop_on_signals(stop: threading.Event) -> Iterator[threading.Event]:
+    """Ctrl-C and SIGTERM set ``stop`` (so the loop ends between frames) instead of killing mid-write."""
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def run(session: LiveSession, frames: Iterable[TimedFrame], stop: threading.Event, duration: float | None = None,
+        on_pose: Callable[[LivePose], None] | None = None, status: bool = True) -> dict[str, Any]:
+    """Map ``frames`` until they end, ``stop`` is set or ``duration`` s have passed; always finish the
+    outputs, also when something fails on the way (then the error is raised after writing)."""
+    timer = threading.Timer(duration, stop.set) if duration is not None else None
+    if timer is not None:
+        timer.daemon = True
+        timer.start()
+    try:
+        for _ in session.poses(frames, on_pose=on_pose, status=status):
+            if stop.is_set():
+                break
+    finally:
+        if timer is not None:
+            timer.cancel()
+        if status:
+            sys.stderr.write("\n")
+        summary = session.finish()
+    return summary

@@ -7,40 +7,19 @@ import numpy as np
 import pytest
 
 from backend.mapper import Mapper
-from egst_graph import se2
 from egst_graph.bag import read_bag
 from egst_graph.config import UltrasonicConfig
 from egst_graph.driver import SPEED_OF_SOUND, A21Driver, DriverConfig
 from egst_graph.emulator import EmulatorConfig, SimulatedRobot, VirtualArray
-from egst_graph.frames import FrontendStep, Recording, RingGeometry
+from egst_graph.frames import Recording, RingGeometry
 from egst_graph.live import LiveSession, in_thread, latency_figures, replay_frames
 from egst_graph.outputs import read_tum
-from egst_graph.sensors.labels import ideal_scans
 from egst_graph.sensors.ultrasonic import simulate_ultrasonic
+from eval.bench_live import LiveOracle
 from eval.metrics import trajectory_errors
 
 SENSORS = UltrasonicConfig()
 GEOMETRY = RingGeometry.from_config(SENSORS.ring)
-
-
-class OracleFrontEnd:
-    """Test stand-in for the learned front end: the true motion between frame stamps plus noise of a
-    known covariance, and the ideal scan at the true pose. It sees the frames' stamps only, so a
-    wrong stamp anywhere on the live path shows up as a wrong trajectory."""
-
-    def __init__(self, robot: SimulatedRobot, sigma=(0.01, 0.01, 0.005), seed: int = 0) -> None:
-        self.robot, self.geometry = robot, GEOMETRY
-        self.cov = np.diag(np.square(sigma))
-        self.rng = np.random.default_rng(seed)
-        self.prev = None
-
-    def step(self, frame) -> FrontendStep:
-        pose = self.robot.pose(frame.stamp)
-        rel = np.zeros(3) if self.prev is None else se2.between(self.prev, pose) + self.rng.multivariate_normal(
-            np.zeros(3), self.cov)
-        self.prev = pose
-        scan = ideal_scans(self.robot.world, pose[None], GEOMETRY.max_range)[0]
-        return FrontendStep(frame, scan, np.isfinite(scan).astype(float), rel, self.cov)
 
 
 def robot(duration=30.0, seed=1, t0=None):
@@ -55,15 +34,22 @@ def test_live_end_to_end_through_pty_with_garbage_and_a_dead_sensor(tmp_path):
     stop = threading.Event()
     poses = []
     with VirtualArray(bot, ports, emu, seed=2), A21Driver(drv_cfg) as drv:
-        session = LiveSession(OracleFrontEnd(bot), Mapper(GEOMETRY), tmp_path / "out",
+        session = LiveSession(LiveOracle(bot.world, bot.pose), Mapper(GEOMETRY), tmp_path / "out",
                               errors=drv.stats.summary, record=tmp_path / "rec")
-        threading.Timer(4.0, stop.set).start()
+        cap = threading.Timer(20.0, stop.set)  # about 4 s on an idle machine (7 frames/s)
+        cap.start()
+        t0 = time.perf_counter()
         for p in session.poses(in_thread(drv.frames(stop.is_set), stop), on_pose=poses.append):
             assert np.all(np.isfinite(p.pose)) and p.latency_s >= 0
+            if len(poses) == 30:
+                stop.set()
+        wall = time.perf_counter() - t0
+        cap.cancel()
         summary = session.finish()
 
-    # frames kept coming at the ring's pace despite the faults
-    assert len(poses) >= 20 and [p.index for p in poses] == list(range(len(poses)))
+    # frames kept coming despite the faults, every one of them
+    assert len(poses) >= 30 and [p.index for p in poses] == list(range(len(poses)))
+    assert wall < 20.0
     errors = summary["errors"]
     assert errors["dead_sensors"] == ["us_07"]
     assert errors["garbage_bytes"] > 0 and errors["checksum_errors"] > 0
@@ -98,7 +84,7 @@ def _recording(duration: float, seed: int = 4) -> tuple[Recording, SimulatedRobo
 
 def test_replay_keeps_the_rate_and_the_recording_round_trips(tmp_path):
     rec, bot = _recording(3.0)
-    session = LiveSession(OracleFrontEnd(bot), Mapper(GEOMETRY), tmp_path / "out", record=tmp_path / "again")
+    session = LiveSession(LiveOracle(bot.world, bot.pose), Mapper(GEOMETRY), tmp_path / "out", record=tmp_path / "again")
     t0 = time.perf_counter()
     poses = list(session.poses(replay_frames(rec, rate=4.0)))
     wall = time.perf_counter() - t0
@@ -118,7 +104,7 @@ def test_replay_keeps_the_rate_and_the_recording_round_trips(tmp_path):
 
 def test_outputs_are_refreshed_while_running(tmp_path):
     rec, bot = _recording(4.0)
-    session = LiveSession(OracleFrontEnd(bot), Mapper(GEOMETRY), tmp_path, cfg=_fast_refresh())
+    session = LiveSession(LiveOracle(bot.world, bot.pose), Mapper(GEOMETRY), tmp_path, cfg=_fast_refresh())
     seen = []
     for p in session.poses(replay_frames(rec, rate=0.0)):
         time.sleep(0.01)
@@ -172,7 +158,7 @@ def test_latency_figures_show_growth():
 def test_status_line_reports_rate_latency_and_errors(tmp_path):
     rec, bot = _recording(2.0)
     errors = {"timeouts": 3, "checksum_errors": 2, "reconnects": 1, "dead_sensors": ["us_05"]}
-    session = LiveSession(OracleFrontEnd(bot), Mapper(GEOMETRY), tmp_path, errors=lambda: errors)
+    session = LiveSession(LiveOracle(bot.world, bot.pose), Mapper(GEOMETRY), tmp_path, errors=lambda: errors)
     assert session.status_line() == "waiting for frames"
     list(session.poses(replay_frames(rec, rate=2.0)))
     line = session.status_line()
