@@ -67,8 +67,8 @@ def simulate(
     world: str = typer.Argument(..., help="paper-room, series-1, series-2, l-room, corridor, doorway, cylinders, "
                                           "clutter, floorplan:PATH:WIDTHxHEIGHT, or a world .yaml"),
     out: str = typer.Option(..., "--out", help="ROS 2 bag folder to write (with its truth sidecar)"),
-    duration: float = typer.Option(None, "--duration", help="simulated seconds [default: from config, 60]"),
-    seed: int = typer.Option(None, "--seed", help="random seed [default: from config, 0]"),
+    duration: float = typer.Option(None, "--duration", help="simulated seconds (default: from --config, else 60)"),
+    seed: int = typer.Option(None, "--seed", help="random seed (default: from --config, else 0)"),
     conditions: str = typer.Option(None, "--conditions", help="comma-separated: smoke,glass,foam,metal"),
     schedule: str = typer.Option(None, "--schedule", help="ultrasonic firing: sequential|grouped"),
     config: str = typer.Option(None, "--config", help="SimConfig YAML, e.g. configs/sim_default.yaml"),
