@@ -15,10 +15,10 @@ nothing here.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from egst_graph import se2
 from egst_graph.frames import RingGeometry
@@ -32,83 +32,124 @@ class EchoFit:
     rms: float  # m
 
 
-def point_normals(points: np.ndarray, tree: cKDTree | None = None, neighbours: int = 6) -> np.ndarray:
-    """(P, 2) unit normals of a 2-D point set by PCA of each point's neighbours (closed form)."""
-    if len(points) < 2:
-        return np.tile([1.0, 0.0], (len(points), 1))
-    tree = cKDTree(points) if tree is None else tree
-    _, idx = tree.query(points, k=min(neighbours, len(points)))
-    nb = points[idx] - points[idx].mean(1, keepdims=True)
-    sxx, syy, sxy = (nb[..., 0] ** 2).sum(1), (nb[..., 1] ** 2).sum(1), (nb[..., 0] * nb[..., 1]).sum(1)
-    along = 0.5 * np.arctan2(2 * sxy, sxx - syy)  # direction of largest spread
-    return np.stack([-np.sin(along), np.cos(along)], axis=1)
-
-
 class EchoModel:
     """Predicts the ring's readings from a point map, and fits a pose to actual readings."""
 
-    def __init__(self, geometry: RingGeometry, incidence_deg: float = 60.0, sigma: float = 0.05,
-                 huber: float = 2.0, iterations: int = 4, min_readings: int = 4) -> None:
+    def __init__(self, geometry: RingGeometry, incidence_deg: float = 30.0, sigma: float = 0.05,
+                 huber: float = 2.0, iterations: int = 5, min_readings: int = 4,
+                 max_step: tuple[float, float] = (0.05, 0.03), candidates: int = 32, margin: float = 0.3) -> None:
         self.geometry = geometry
         self.cos_incidence = np.cos(np.radians(incidence_deg))
         self.sigma = sigma  # m: reading noise plus map error, the floor of the residual spread
         self.huber = huber  # in sigmas
         self.iterations = iterations
         self.min_readings = min_readings
+        self.max_step = max_step  # m, rad per Gauss-Newton step
+        self.candidates = candidates  # nearest points per cone kept for the iterations
+        self.margin = margin  # rad and m the candidate cone is wider than the true one
 
-    def predict(self, pose: np.ndarray, points: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Predicted range of every sensor (+inf where nothing in its cone answers) and the
-        index of the map point that answers (-1)."""
+    def sensor_mounts(self, offsets: np.ndarray | None = None) -> np.ndarray:
+        """(N, 3) each sensor's pose in the frame's ``base_link`` when it took its reading.
+
+        ``offsets (N, 3)``: where the robot was at each reading's time, seen from the frame pose
+        (the ring fires one sensor after another while the robot moves; None = all at once).
+        """
+        mounts = self.geometry.mounts
+        return mounts if offsets is None else se2.compose(offsets, mounts)
+
+    def predict(self, pose: np.ndarray, points: np.ndarray, normals: np.ndarray,
+                offsets: np.ndarray | None = None) -> np.ndarray:
+        """Predicted reading of every sensor at ``pose`` from map ``points (P, 2)`` with ``normals``;
+        +inf where nothing in the cone answers."""
+        n = self.geometry.n_sensors
+        return self._cone_min(pose, self.sensor_mounts(offsets), np.broadcast_to(points, (n, *points.shape)),
+                              np.broadcast_to(normals, (n, *normals.shape)))[0]
+
+    def _cone_min(self, pose: np.ndarray, mounts: np.ndarray, pts: np.ndarray,
+                  nrm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest answering point of each sensor among its own candidates ``pts (N, C, 2)``:
+        the distance (+inf if none) and its candidate index (-1)."""
         g = self.geometry
-        mounts = se2.compose(pose, g.mounts)  # (N, 3) sensor poses in the world
-        v = points[None, :, :] - mounts[:, None, :2]  # (N, P, 2)
+        mounts = se2.compose(pose, mounts)  # (N, 3) sensor poses in the world
+        v = pts - mounts[:, None, :2]
         dist = np.linalg.norm(v, axis=-1)
         bearing = se2.wrap(np.arctan2(v[..., 1], v[..., 0]) - mounts[:, None, 2])
-        facing = np.abs(np.sum(v * normals[None], axis=-1)) >= self.cos_incidence * dist
+        facing = np.abs(np.sum(v * nrm, axis=-1)) >= self.cos_incidence * dist
         ok = (np.abs(bearing) <= 0.5 * g.fov) & facing & (dist >= g.min_range) & (dist <= g.max_range)
         masked = np.where(ok, dist, np.inf)
-        best = np.argmin(masked, axis=1) if points.size else np.zeros(g.n_sensors, int)
-        h = masked[np.arange(g.n_sensors), best] if points.size else np.full(g.n_sensors, np.inf)
+        if masked.shape[1] == 0:
+            return np.full(g.n_sensors, np.inf), np.full(g.n_sensors, -1)
+        best = np.argmin(masked, axis=1)
+        h = masked[np.arange(g.n_sensors), best]
         return h, np.where(np.isfinite(h), best, -1)
 
-    def fit(self, readings: np.ndarray, guess: np.ndarray, points: np.ndarray, normals: np.ndarray) -> EchoFit | None:
-        """Gauss-Newton from ``guess`` on the readings' residuals; None if too few readings bite."""
+    def _candidates(self, pose: np.ndarray, mounts: np.ndarray, points: np.ndarray,
+                    normals: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """Per-sensor candidates ``(N, C, 2)`` and their normals: the ``candidates`` nearest points
+        inside a cone ``margin`` wider (rad and m) than the true one at ``pose``. Gauss-Newton
+        steps then scan only these, and normals are needed only for them. Padding never answers."""
+        g, margin = self.geometry, self.margin
+        mounts = se2.compose(pose, mounts)
+        v = points[None] - mounts[:, None, :2]
+        dist = np.linalg.norm(v, axis=-1)
+        bearing = se2.wrap(np.arctan2(v[..., 1], v[..., 0]) - mounts[:, None, 2])
+        loose = ((np.abs(bearing) <= 0.5 * g.fov + margin) & (dist >= g.min_range - margin)
+                 & (dist <= g.max_range + margin))
+        dist = np.where(loose, dist, np.inf)
+        c = min(self.candidates, len(points))
+        order = np.argpartition(dist, c - 1, axis=1)[:, :c]
+        keep = np.isfinite(np.take_along_axis(dist, order, axis=1))
+        pts = np.where(keep[..., None], points[order], np.array([1e9, 1e9]))
+        nrm = np.tile([1.0, 0.0], (*order.shape, 1))
+        if keep.any():
+            nrm[keep] = normals(order[keep])
+        return pts, nrm
+
+    def fit(self, readings: np.ndarray, guess: np.ndarray, points: np.ndarray,
+            normals: Callable[[np.ndarray], np.ndarray], offsets: np.ndarray | None = None) -> EchoFit | None:
+        """Gauss-Newton from ``guess`` on the readings' residuals; None if too few readings bite.
+
+        ``points (P, 2)`` is the map near the robot; ``normals(idx)`` gives the normals of points
+        ``idx`` (computed on demand: only the candidates in the cones need them).
+        """
         z = np.asarray(readings, float)
         valid = np.isfinite(z)
-        near = np.all(np.abs(points - guess[:2]) <= self.geometry.max_range + 0.5, axis=1)
-        points, normals = points[near], normals[near]
         if valid.sum() < self.min_readings or len(points) == 0:
             return None
+        mounts = self.sensor_mounts(offsets)
+        pts, nrm = self._candidates(guess, mounts, points, normals)
         pose = np.asarray(guess, float)
         for _ in range(self.iterations):
-            system = self._normal_equations(z, valid, pose, points, normals)
+            system = self._normal_equations(z, valid, pose, mounts, pts, nrm)
             if system is None:
                 return None
             h, g, *_ = system
             step = np.linalg.solve(h + 1e-6 * np.trace(h) * np.eye(3), -g)
+            # Trust region: yaw is often barely seen by 12 range readings, and a full Gauss-Newton
+            # step along such a direction would leave the region where the linearisation holds.
+            step *= min(1.0, self.max_step[0] / max(np.hypot(*step[:2]), 1e-12), self.max_step[1] / max(abs(step[2]), 1e-12))
             pose = se2.compose(pose, step)
             if np.abs(step).max() < 1e-4:
                 break
-        system = self._normal_equations(z, valid, pose, points, normals)
+        system = self._normal_equations(z, valid, pose, mounts, pts, nrm)
         if system is None:
             return None
         h, _, sigma2, used, rms = system
         cov = sigma2 * np.linalg.inv(h + 1e-9 * np.trace(h) * np.eye(3))
         return EchoFit(pose, 0.5 * (cov + cov.T), used, rms)
 
-    def _normal_equations(self, z, valid, pose, points, normals):
-        pred, idx = self.predict(pose, points, normals)
+    def _normal_equations(self, z, valid, pose, mounts, pts, nrm):
+        pred, idx = self._cone_min(pose, mounts, pts, nrm)
         use = valid & np.isfinite(pred)
         if use.sum() < self.min_readings:
             return None
         r = z[use] - pred[use]
-        mounts = se2.compose(pose, self.geometry.mounts[use])
-        u = points[idx[use]] - mounts[:, :2]
+        u = pts[use, idx[use]] - se2.compose(pose, mounts[use])[:, :2]
         u /= np.linalg.norm(u, axis=1, keepdims=True)
         # h = |p - o_s|, o_s = t + R m_s: dh/d(dt) = -u^T R, dh/d(dtheta) = -u^T R perp(m_s)
         c, s = np.cos(pose[2]), np.sin(pose[2])
         rot = np.array([[c, -s], [s, c]])
-        m = self.geometry.mounts[use, :2]
+        m = mounts[use, :2]
         dr_dt = u @ rot  # residual r = z - h, so dr = +u^T R dt
         dr_dth = np.sum(u * (np.stack([-m[:, 1], m[:, 0]], axis=1) @ rot.T), axis=1)
         jac = np.c_[dr_dt, dr_dth]

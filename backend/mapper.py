@@ -29,7 +29,7 @@ import numpy as np
 from pydantic import Field
 from scipy.stats import chi2
 
-from backend.echo_factor import EchoModel, point_normals
+from backend.echo_factor import EchoModel
 from backend.loop_closure import LoopCloser
 from backend.occupancy import OccupancyGrid
 from backend.pose_graph import IndeterminantSystem, PoseGraph
@@ -37,6 +37,7 @@ from backend.scan_to_map import LocalMap, ScanMatcher
 from egst_graph import se2
 from egst_graph.config import _Section
 from egst_graph.frames import FrontendStep, RingGeometry, scan_angles
+from egst_graph.outputs import StageTimer
 
 
 class OdometryConfig(_Section):
@@ -66,7 +67,7 @@ class ScanToMapConfig(_Section):
 
 class EchoConfig(_Section):
     enabled: bool = True
-    incidence_deg: float = Field(60.0, gt=0.0, le=90.0, description="surfaces answering within this of normal")
+    incidence_deg: float = Field(30.0, gt=0.0, le=90.0, description="surfaces answering within this of normal")
     sigma: float = Field(0.05, gt=0.0, le=2.0, description="m: reading noise plus map error")
     huber: float = Field(2.0, gt=0.0, le=100.0, description="Huber threshold, sigmas")
     min_readings: int = Field(5, ge=3, le=64)
@@ -140,6 +141,18 @@ def _log(pose: np.ndarray) -> np.ndarray:
     return np.asarray(gtsam.Pose2.Logmap(gtsam.Pose2(*map(float, pose))))
 
 
+def _motion_back(rel: np.ndarray, fraction: np.ndarray) -> np.ndarray:
+    """(N, 3) where the robot was ``fraction (N,)`` of the last frame's motion ``rel`` ago, seen
+    from where it is now: Exp(-fraction * Log(rel)), constant twist over the frame."""
+    xi = -fraction[:, None] * _log(rel)[None]
+    vx, vy, w = xi[:, 0], xi[:, 1], xi[:, 2]
+    small = np.abs(w) < 1e-9
+    ws = np.where(small, 1.0, w)
+    a = np.where(small, 1.0, np.sin(ws) / ws)  # sin(w)/w
+    b = np.where(small, 0.0, (1.0 - np.cos(ws)) / ws)  # (1 - cos w)/w
+    return np.stack([a * vx - b * vy, b * vx + a * vy, w], axis=1)
+
+
 class Mapper:
     """The back end: drive it with :meth:`step`, read :meth:`trajectory` and :meth:`occupancy`."""
 
@@ -161,6 +174,7 @@ class Mapper:
         self.grid = OccupancyGrid(c.grid.resolution)
         self._integrated_at: list[np.ndarray] = []  # the pose each frame's scan went into the grid at
         self.counters = Counters()
+        self.timer = StageTimer()  # ms per frame of each back-end stage
         self.events: list[str] = []
         self.stamps: list[float] = []
         self.odom: list[np.ndarray] = []
@@ -186,12 +200,16 @@ class Mapper:
             pose, cov = self.odom[-1], self.odom_covs[-1]
         else:
             pose, cov = self._graph_step(k, fs, rel, rel_cov, pts, w, events)
-        self.local_map.add(pose, pts)
-        self._integrate(pose, *scan)
-        self._integrated_at.append(pose)
-        if self.graph is not None and self.cfg.loops.enabled and k % self.cfg.loops.every == 0:
-            self._close_loops(k, pose, events)
-            pose = self.graph.pose(k)
+        with self.timer.stage("local_map"):
+            self.local_map.add(pose, pts)
+        with self.timer.stage("occupancy"):
+            self._integrate(pose, *scan)
+            self._integrated_at.append(pose)
+        if self.graph is not None and self.cfg.loops.enabled:
+            with self.timer.stage("loops"):
+                if k % self.cfg.loops.every == 0:
+                    self._close_loops(k, pose, events)
+                    pose = self.graph.pose(k)
         self.events.extend(f"frame {k} (t={fs.frame.stamp:.2f}s): {e}" for e in events)
         return MapperStep(k, float(fs.frame.stamp), pose, cov, self.odom[-1], self.odom_covs[-1], tuple(events))
 
@@ -240,16 +258,19 @@ class Mapper:
             guess = se2.compose(prev, rel)
             g.add_pose(k, guess)
             g.add_between(k - 1, k, rel, rel_cov, o.kernel, o.kernel_width)
-            guess = self._scan_to_map(k, prev, guess, rel, rel_cov, pts, w, events)
-            self._echo(k, prev, guess, rel, rel_cov, fs.frame.ranges, events)
-        try:
-            event = g.update()
-        except IndeterminantSystem as err:
-            event = f"{err}; pose kept at its prediction"
-        if event is not None:
-            self.counters.indeterminant += 1
-            events.append(event)
-        return g.pose(k), g.marginal_covariance(k)
+            with self.timer.stage("scan_to_map"):
+                guess = self._scan_to_map(k, prev, guess, rel, rel_cov, pts, w, events)
+            with self.timer.stage("echo"):
+                self._echo(k, prev, guess, rel, rel_cov, fs.frame, events)
+        with self.timer.stage("isam2"):
+            try:
+                event = g.update()
+            except IndeterminantSystem as err:
+                event = f"{err}; pose kept at its prediction"
+            if event is not None:
+                self.counters.indeterminant += 1
+                events.append(event)
+            return g.pose(k), g.marginal_covariance(k)
 
     def _gated_between(self, k: int, prev: np.ndarray, pose: np.ndarray, cov: np.ndarray, rel: np.ndarray,
                        rel_cov: np.ndarray, threshold: float) -> bool:
@@ -278,14 +299,19 @@ class Mapper:
         self.counters.scan_to_map_gated += 1
         return guess
 
-    def _echo(self, k, prev, guess, rel, rel_cov, ranges, events) -> None:
+    def _echo(self, k, prev, guess, rel, rel_cov, frame, events) -> None:
         e = self.cfg.echo
         if not e.enabled or k < self.cfg.scan_to_map.warmup_frames:
             return
-        points, tree = self.local_map._tree()
-        if len(points) < 3:
+        near = self.local_map.near(guess[:2], self.geometry.max_range + 1.0)
+        if len(near) < 3:
             return
-        fit = self.echo.fit(ranges, guess, points, point_normals(points, tree))
+        period = frame.stamp - self.stamps[k - 1]
+        ages = frame.ages
+        ranges = np.where(ages <= 1.5 * period, frame.ranges, np.nan)  # stale readings say nothing
+        offsets = _motion_back(rel, np.where(np.isfinite(ages), ages, 0.0) / max(period, 1e-6))
+        fit = self.echo.fit(ranges, guess, self.local_map.points()[near],
+                            lambda idx: self.local_map.normals(near[idx]), offsets)
         if fit is None:
             self.counters.echo_failed += 1
             return

@@ -2,8 +2,8 @@
 
 The map is kiss-icp's voxel hash map of scan end points (planar points, z = 0), bounded to
 ``radius`` around the robot so the per-frame cost stays flat. kiss-icp's robust point-to-point
-ICP finds the pose; a few confidence-weighted point-to-line Gauss-Newton steps then polish it
-and give its covariance, ``sigma^2 (J^T W J)^-1``, from the point-to-line Hessian and the
+ICP finds the pose; a few confidence-weighted point-to-line Gauss-Newton steps (lines from the
+map points' PCA normals) then polish it and give its covariance, ``sigma^2 (J^T W J)^-1``, from the point-to-line Hessian and the
 residual spread: a wall constrains the pose across itself, not along itself, and the covariance
 says so (a point-to-point Hessian would claim both).
 """
@@ -48,33 +48,63 @@ def _xyz(points: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.c_[points, np.zeros(len(points))], dtype=np.float64)
 
 
+def point_normals(points: np.ndarray, cloud: np.ndarray, tree: cKDTree, neighbours: int = 6) -> np.ndarray:
+    """(P, 2) unit normals at ``points`` of the 2-D point set ``cloud`` (with its ``tree``), by PCA
+    of each point's neighbours in the cloud (closed form)."""
+    if len(cloud) < 2:
+        return np.tile([1.0, 0.0], (len(points), 1))
+    _, idx = tree.query(points, k=min(neighbours, len(cloud)))
+    nb = cloud[idx] - cloud[idx].mean(1, keepdims=True)
+    sxx, syy, sxy = (nb[..., 0] ** 2).sum(1), (nb[..., 1] ** 2).sum(1), (nb[..., 0] * nb[..., 1]).sum(1)
+    along = 0.5 * np.arctan2(2 * sxy, sxx - syy)  # direction of largest spread
+    return np.stack([-np.sin(along), np.cos(along)], axis=1)
+
+
 class LocalMap:
     """World-frame end points near the robot in a kiss-icp voxel hash map."""
 
     def __init__(self, voxel_size: float = 0.1, radius: float = 8.0, points_per_voxel: int = 4) -> None:
         self._map = VoxelHashMap(voxel_size=voxel_size, max_distance=radius, max_points_per_voxel=points_per_voxel)
         self._cache: tuple[np.ndarray, cKDTree] | None = None
+        self._normals: np.ndarray | None = None
 
     def add(self, pose: np.ndarray, local_points: np.ndarray) -> None:
         """Add points seen from ``pose`` and forget those farther than ``radius`` from it."""
         if len(local_points):
             self._map.update(_xyz(local_points), pose_matrix(pose))
-            self._cache = None
+            self._cache, self._normals = None, None
 
     def rebuild(self, scans: list[tuple[np.ndarray, np.ndarray]]) -> None:
         """Start over from (pose, local points) pairs, e.g. after the graph moved the poses."""
         self._map.clear()
         for pose, pts in scans:
             self.add(pose, pts)
-        self._cache = None
+        self._cache, self._normals = None, None
 
     def __len__(self) -> int:
         return len(self.points())
 
     def points(self) -> np.ndarray:
-        return self._tree()[0]
+        return self.tree()[0]
 
-    def _tree(self) -> tuple[np.ndarray, cKDTree]:
+    def normals(self, idx: np.ndarray) -> np.ndarray:
+        """Unit normals of map points ``idx`` (PCA of each point's neighbours), computed on first
+        use: a frame needs those near the robot, not the whole map's."""
+        pts, tree = self.tree()
+        if self._normals is None:
+            self._normals = np.full((len(pts), 2), np.nan)
+        idx = np.asarray(idx)
+        todo = np.unique(idx[np.isnan(self._normals[idx, 0])])
+        if len(todo):
+            self._normals[todo] = point_normals(pts[todo], pts, tree)
+        return self._normals[idx]
+
+    def near(self, xy: np.ndarray, radius: float) -> np.ndarray:
+        """Indices of the map points within ``radius`` of ``xy``."""
+        pts, tree = self.tree()
+        return np.asarray(tree.query_ball_point(np.asarray(xy, float), radius), dtype=np.int64)
+
+    def tree(self) -> tuple[np.ndarray, cKDTree]:
         if self._cache is None:
             pts = self._map.point_cloud()[:, :2] if not self._map.empty() else np.zeros((0, 2))
             self._cache = (pts, cKDTree(pts))
@@ -88,12 +118,10 @@ class LocalMap:
 class ScanMatcher:
     """kiss-icp alignment followed by a weighted point-to-line polish with covariance."""
 
-    def __init__(self, max_correspondence: float = 0.5, kernel: float = 0.2, neighbours: int = 6,
-                 polish_iterations: int = 3, min_points: int = 20, min_sigma: float = 0.02,
-                 max_iterations: int = 50) -> None:
+    def __init__(self, max_correspondence: float = 0.5, kernel: float = 0.2, polish_iterations: int = 2,
+                 min_points: int = 20, min_sigma: float = 0.02, max_iterations: int = 10) -> None:
         self.max_correspondence = max_correspondence
         self.kernel = kernel
-        self.neighbours = neighbours
         self.polish_iterations = polish_iterations
         self.min_points = min_points
         self.min_sigma = min_sigma  # m: a floor on the residual spread, so a perfect fit is not certainty
@@ -102,14 +130,13 @@ class ScanMatcher:
     def register(self, local_points: np.ndarray, weights: np.ndarray, local_map: LocalMap,
                  guess: np.ndarray) -> Match | None:
         """Pose of the scan ``local_points (P, 2)`` in ``local_map``, from ``guess``; None if it cannot tell."""
-        map_pts, tree = local_map._tree()
-        if len(local_points) < self.min_points or len(map_pts) < self.min_points:
+        if len(local_points) < self.min_points or len(local_map) < self.min_points:
             return None
         t = self._icp.align_points_to_map(_xyz(local_points), local_map.voxel_map, pose_matrix(guess),
                                           self.max_correspondence, self.kernel)
         pose = matrix_pose(t)
         for _ in range(self.polish_iterations):
-            system = self._point_to_line(local_points, weights, map_pts, tree, pose)
+            system = self._point_to_line(local_points, weights, local_map, pose)
             if system is None:
                 return None
             h, g, *_ = system
@@ -118,35 +145,27 @@ class ScanMatcher:
             pose = se2.compose(pose, step)
             if np.abs(step).max() < 1e-5:
                 break
-        system = self._point_to_line(local_points, weights, map_pts, tree, pose)
+        system = self._point_to_line(local_points, weights, local_map, pose)
         if system is None:
             return None
         h, _, sigma2, n_in = system
         cov = sigma2 * np.linalg.inv(h + 1e-9 * np.trace(h) * np.eye(3))
         return Match(pose, 0.5 * (cov + cov.T), n_in, n_in / len(local_points), float(np.sqrt(sigma2)))
 
-    def _point_to_line(self, pts: np.ndarray, w: np.ndarray, map_pts: np.ndarray, tree: cKDTree,
-                       pose: np.ndarray):
+    def _point_to_line(self, pts: np.ndarray, w: np.ndarray, local_map: LocalMap, pose: np.ndarray):
         """Weighted normal equations of the point-to-line residuals at ``pose``.
 
-        Each scan point is matched to the line fitted (PCA) through its ``neighbours`` nearest map
-        points; returns (H, g, sigma^2, inliers) or None when too few points match.
+        Each scan point is matched to its nearest map point and the line through it (the map
+        point's normal); returns (H, g, sigma^2, inliers) or None when too few points match.
         """
+        map_pts, tree = local_map.tree()
         world = se2.transform_points(pose, pts)
-        k = min(self.neighbours, len(map_pts))
-        dist, idx = tree.query(world, k=k)
-        dist, idx = dist.reshape(len(pts), k), idx.reshape(len(pts), k)
-        ok = dist[:, 0] < self.max_correspondence
+        dist, idx = tree.query(world, k=1, distance_upper_bound=self.max_correspondence)
+        ok = np.isfinite(dist)
         if ok.sum() < self.min_points:
             return None
-        nb = map_pts[idx[ok]]  # (P, k, 2)
-        centre = nb.mean(1)
-        d = nb - centre[:, None]
-        scatter = np.einsum("pki,pkj->pij", d, d)
-        _, vecs = np.linalg.eigh(scatter)
-        normal = vecs[:, :, 0]  # direction of least spread
-        p = pts[ok]
-        r = np.sum(normal * (world[ok] - centre), axis=1)
+        p, normal = pts[ok], local_map.normals(idx[ok])
+        r = np.sum(normal * (world[ok] - map_pts[idx[ok]]), axis=1)
         # Relative information of each point: its confidence times kiss-icp's Geman-McClure weight
         # (1 at r = 0), so an outlier cannot dominate; sigma^2 / wt is then its variance.
         wt = w[ok] * self.kernel ** 2 / (self.kernel + r ** 2) ** 2

@@ -1,0 +1,219 @@
+"""A mapping run end to end: a recording's frames through a front end and the back end, SPEC
+section 3 outputs into ``--out DIR``.
+
+One frame: ``frontend.step(frame) -> FrontendStep`` then ``mapper.step(step)``; every
+``flush_frames`` frames the trajectory, the map (as integrated so far) and ``run.json`` are
+written, so a crash or Ctrl-C loses at most that much. At the end the mapper finishes (batch
+optimisation), the occupancy grid is rebuilt at the final poses and everything is written
+atomically. What happened along the way (silent frames, gaps, dead sensors, indeterminant
+systems, loops) goes into ``run.json``'s ``events``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+import egst_graph
+from egst_graph import se2
+from egst_graph.frames import FrontendStep, Recording, RingGeometry, Truth, UltrasonicFrame
+from egst_graph.outputs import StageTimer, write_egst_bag, write_run_json, write_tum
+
+
+class PipelineError(ValueError):
+    """The recording and the front end cannot be run together (geometry, too few frames)."""
+
+
+class FrontEndLike(Protocol):
+    geometry: RingGeometry
+
+    def step(self, frame: UltrasonicFrame) -> FrontendStep: ...
+
+
+@dataclass
+class RunInfo:
+    """What run.json says about the inputs, besides the config and timings."""
+
+    recording: str
+    model: dict[str, Any] | None = None  # file, sha256, ...
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def model_info(path: str | Path) -> dict[str, Any]:
+    """A model file's name and sha256, for run.json."""
+    path = Path(path)
+    return {"file": str(path), "sha256": hashlib.sha256(path.read_bytes()).hexdigest()}
+
+
+def input_events(frames: list[UltrasonicFrame], ring: RingGeometry) -> list[str]:
+    """What is wrong with the input itself: silent frames, gaps, sensors that stop or never work."""
+    if not frames:
+        return []
+    stamps = np.array([f.stamp for f in frames])
+    ranges = np.array([f.ranges for f in frames])
+    ages = np.array([f.ages for f in frames])
+    period = float(np.median(np.diff(stamps))) if len(frames) > 1 else np.inf
+    events = []
+    fresh = ages <= 1.5 * period
+    heard = np.isfinite(ranges) & fresh
+    silent = ~heard.any(axis=1)
+    if silent.any():
+        first = np.flatnonzero(silent)
+        events.append(f"{len(first)} frame(s) with no echo from any sensor (first at t={stamps[first[0]]:.2f}s)")
+    gaps = np.flatnonzero(np.diff(stamps) > 3 * period)
+    for g in gaps[:20]:
+        events.append(f"gap of {stamps[g + 1] - stamps[g]:.2f}s in the ultrasonic stream at t={stamps[g]:.2f}s")
+    if len(gaps) > 20:
+        events.append(f"... and {len(gaps) - 20} more gaps")
+    for s, name in enumerate(ring.frame_ids):
+        valid = fresh[:, s] & ~np.isnan(ranges[:, s])
+        if not valid.any():
+            events.append(f"sensor {name} never gave a valid reading")
+        elif stamps[-1] - stamps[np.flatnonzero(valid)[-1]] > max(5.0, 10 * period):
+            events.append(f"sensor {name} stopped reporting at t={stamps[np.flatnonzero(valid)[-1]]:.2f}s")
+    return events
+
+
+class MappingRun:
+    """Drives one recording through a front end and a mapper and writes the outputs."""
+
+    def __init__(self, frontend: FrontEndLike, mapper, out: str | Path, info: RunInfo, config: dict[str, Any],
+                 truth: Truth | None = None, mocap=None, flush_frames: int = 300, egst_min_confidence: float = 0.5) -> None:
+        self.frontend, self.mapper = frontend, mapper
+        self.out = Path(out)
+        self.info, self.config = info, config
+        self.truth, self.mocap = truth, mocap
+        self.flush_frames = flush_frames
+        self.egst_min_confidence = egst_min_confidence
+        self.timer = StageTimer()
+        self.steps: list[FrontendStep] = []
+        self.covs: list[np.ndarray] = []
+        self.events: list[str] = []
+        self.start = time.time()
+
+    def run(self, frames: list[UltrasonicFrame], ring: RingGeometry) -> dict[str, Any]:
+        self.events.extend(input_events(frames, ring))
+        self.out.mkdir(parents=True, exist_ok=True)
+        try:
+            for frame in frames:
+                with self.timer.stage("total"):
+                    with self.timer.stage("frontend"):
+                        step = self.frontend.step(frame)
+                    with self.timer.stage("backend"):
+                        result = self.mapper.step(step)
+                self.steps.append(step)
+                self.covs.append(result.cov)
+                if self.flush_frames and len(self.steps) % self.flush_frames == 0:
+                    self._write(final=False)
+        except BaseException as err:
+            # keep what was mapped: the outputs so far, and why the run stopped
+            self.events.append(f"run stopped at frame {len(self.steps)}: {type(err).__name__}: {err}")
+            if self.steps:
+                self._write(final=False)
+            raise
+        with self.timer.stage("finish"):
+            self.mapper.finish()
+        return self._write(final=True)
+
+    def _write(self, final: bool) -> dict[str, Any]:
+        m = self.mapper
+        stamps = np.array([s.frame.stamp for s in self.steps])
+        traj = m.trajectory()[: len(stamps)]
+        write_tum(self.out / "trajectory.tum", stamps, traj)
+        grid = m.occupancy() if final else m.grid
+        grid.save(self.out)
+        trajectories = {"estimate": traj}
+        if m.cfg.backend == "graph":
+            trajectories["odometry"] = np.asarray(m.odom)[: len(stamps)]
+        metrics = self._metrics(stamps, traj, grid)
+        if metrics:  # truth drawn in the map frame: the inverse of the estimate's alignment to it
+            trajectories["truth"] = se2.compose(se2.inverse(np.asarray(metrics["alignment"])),
+                                                self._truth_poses(stamps))
+        grid.save_png(self.out / "map.png", trajectories)
+        outputs = ["trajectory.tum", "map.pgm", "map.yaml", "map.png"]
+        if final:
+            write_egst_bag(self.out, self.steps, np.asarray(m.odom), np.asarray(m.odom_covs), traj,
+                           np.asarray(self.covs), min_confidence=self.egst_min_confidence,
+                           range_max=m.geometry.max_range)
+            outputs.append("egst/")
+        if metrics:
+            write_run_json(self.out / "metrics.json", metrics)  # the same atomic JSON writer
+            outputs.append("metrics.json")
+        run = self._run_json(final, outputs)
+        write_run_json(self.out / "run.json", run)
+        return run
+
+    def _truth_poses(self, stamps: np.ndarray) -> np.ndarray:
+        if self.truth is not None:
+            return se2.interpolate(self.truth.frame_stamps, self.truth.poses, stamps)
+        return self.mocap.at(stamps)
+
+    def _metrics(self, stamps: np.ndarray, traj: np.ndarray, grid) -> dict[str, Any] | None:
+        """SPEC section 4 against the truth sidecar (trajectory and map) or mocap (trajectory)."""
+        if self.truth is not None:
+            ref_t, ref_p = self.truth.frame_stamps, self.truth.poses
+        elif self.mocap is not None and len(self.mocap.stamps) > 2:
+            ref_t, ref_p = self.mocap.stamps, self.mocap.poses
+        else:
+            return None
+        try:
+            from eval.metrics import map_score, observable_mask, rasterise_segments, trajectory_errors
+        except ImportError:  # eval is not installed: leave the metrics to `egst eval`
+            return None
+        try:
+            err = trajectory_errors(stamps, traj, ref_t, ref_p)
+        except ValueError as e:
+            self.events.append(f"no metrics: {e}")
+            return None
+        out: dict[str, Any] = {"reference": "truth sidecar" if self.truth is not None else "mocap",
+                               "trajectory": err.summary(), "alignment": err.alignment.tolist()}
+        if self.truth is not None and len(self.truth.segments):
+            cells = rasterise_segments(self.truth.segments, grid.resolution)
+            seen = observable_mask(cells, self.truth.segments, self.truth.poses)
+            produced = se2.transform_points(err.alignment, grid.occupied_points())
+            out["map"] = map_score(produced, cells, seen).summary()
+        return out
+
+    def _run_json(self, final: bool, outputs: list[str]) -> dict[str, Any]:
+        from importlib.metadata import version
+
+        m = self.mapper
+        timings = self.timer.summary()
+        timings.update({f"backend.{k}": v for k, v in m.timer.summary().items()})
+        return {
+            "command": "map", "status": "finished" if final else "running",
+            "recording": self.info.recording, "frames": len(self.steps), "model": self.info.model,
+            "config": self.config,
+            "versions": {"egst_graph": egst_graph.__version__, "numpy": np.__version__,
+                         "gtsam": version("gtsam"), "kiss-icp": version("kiss-icp"),
+                         "python": platform.python_version()},
+            "timings": timings, "wall_s": time.time() - self.start,
+            "counters": {k: v for k, v in vars(m.counters).items() if k != "extra"},
+            "events": self.events + m.events, "outputs": outputs + ["run.json"], **self.info.extra,
+        }
+
+
+def run_map(rec: Recording, out: str | Path, frontend: FrontEndLike, mapper_config=None,
+            truth: Truth | None = None, info: RunInfo | None = None, flush_frames: int = 300) -> dict[str, Any]:
+    """Map ``rec`` with ``frontend`` and the back end; write SPEC section 3 outputs to ``out``."""
+    from backend.mapper import Mapper, MapperConfig
+
+    source = rec.source or "recording"
+    why = frontend.geometry.mismatch(rec.ring)
+    if why is not None:
+        raise PipelineError(f"{source}: the sensor ring does not match the front end's: {why}")
+    frames = rec.frames()
+    if len(frames) < 2:
+        raise PipelineError(f"{source}: {len(frames)} ultrasonic frame(s); need at least 2 to map")
+    cfg = mapper_config or MapperConfig()
+    mapper = Mapper(rec.ring, cfg)
+    run = MappingRun(frontend, mapper, out, info or RunInfo(source), cfg.model_dump(mode="json"),
+                     truth=truth, mocap=rec.mocap, flush_frames=flush_frames,
+                     egst_min_confidence=float(getattr(frontend, "threshold", 0.5)))
+    return run.run(frames, rec.ring)
