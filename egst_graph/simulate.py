@@ -15,8 +15,7 @@ import numpy as np
 from egst_graph import __version__
 from egst_graph.bag import TRUTH_VERSION
 from egst_graph.config import SimConfig
-from egst_graph.frames import (SCAN_BEAMS, LaserScans, PoseStream, RangeStream, Recording, RingGeometry, Truth,
-                               assemble_frames)
+from egst_graph.frames import SCAN_BEAMS, LaserScans, PoseStream, RangeStream, Recording, RingGeometry, Truth
 from egst_graph.robot import random_trajectory
 from egst_graph.sensors.labels import ideal_scans
 from egst_graph.sensors.lidar import simulate_lidar
@@ -34,25 +33,25 @@ def simulate(cfg: SimConfig, progress: bool = False) -> tuple[Recording, Truth]:
     world = make_world(cfg.world, cfg.seed, cfg.conditions)
     streams = np.random.SeedSequence(cfg.seed).spawn(4)
     traj_rng, us_rng, lidar_rng, mocap_rng = (np.random.default_rng(s) for s in streams)
-    truth = random_trajectory(world, cfg.robot, cfg.duration + _TAIL_S, traj_rng)
+    trajectory = random_trajectory(world, cfg.robot, cfg.duration + _TAIL_S, traj_rng)
 
     ultrasonic, lidar, mocap = [], [], []
     with _progress(progress) as bar:
         task = bar.add_task(f"simulating {cfg.world}", total=cfg.duration) if bar else None
         for t0 in np.arange(0.0, cfg.duration, CHUNK_S):
             t1 = min(t0 + CHUNK_S, cfg.duration)
-            ultrasonic.append(simulate_ultrasonic(world, truth, cfg.ultrasonic, t0, t1, us_rng))
-            lidar.append(simulate_lidar(world, truth, cfg.lidar, t0, t1, lidar_rng))
-            mocap.append(simulate_mocap(truth, cfg.mocap, t0, t1, mocap_rng))
+            ultrasonic.append(simulate_ultrasonic(world, trajectory, cfg.ultrasonic, t0, t1, us_rng))
+            lidar.append(simulate_lidar(world, trajectory, cfg.lidar, t0, t1, lidar_rng))
+            mocap.append(simulate_mocap(trajectory, cfg.mocap, t0, t1, mocap_rng))
             if bar:
                 bar.update(task, completed=t1)
         ring = RingGeometry.from_config(cfg.ultrasonic.ring)
         rec = Recording(ring, _join_ranges(ultrasonic), _join_scans(lidar), _join_poses(mocap),
                         np.asarray(cfg.lidar.mount, float), source=f"simulated {cfg.world} seed {cfg.seed}")
 
-        # Label exactly the frames that assemble_frames cuts, so the sidecar lines up with rec.frames().
-        stamps = np.array([f.stamp for f in assemble_frames(rec.ultrasonic, ring.n_sensors)])
-        poses = truth.at(stamps)
+        # Label exactly the frames that rec.frames() cuts, so the sidecar lines up with them.
+        stamps = np.array([f.stamp for f in rec.frames()])
+        poses = trajectory.at(stamps)
         scans = np.full((len(stamps), SCAN_BEAMS), np.inf)
         task = bar.add_task("labelling frames", total=len(stamps)) if bar else None
         for lo in range(0, len(stamps), LABEL_FRAMES):
