@@ -30,6 +30,7 @@ NO_OBJECT = 0xFFFD
 INTERFERENCE = 0xFFFE
 TOO_CLOSE_MM = 0  # what the emulator sends inside the blind zone; any value below min_range reads as -inf
 ILLEGAL_ADDRESS = 0x02  # Modbus exception code: register not served
+SPEED_OF_SOUND = 343.4  # m/s at 20 C, what the sensor converts time of flight with
 
 
 # --- range encoding (SPEC: +inf no echo, -inf too close, nan invalid) ------------------------------

@@ -20,7 +20,7 @@ port that vanishes (adapter unplugged) is reopened every ``reconnect_s`` until i
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -33,7 +33,14 @@ from egst_graph.config import RingConfig, UltrasonicConfig, _Section
 from egst_graph.frames import RangeStream, RingGeometry, UltrasonicFrame
 from egst_graph.sensors.ultrasonic import firing_groups
 
-SPEED_OF_SOUND = 343.4  # m/s at 20 C: turns a range into its echo's round-trip time
+SPEED_OF_SOUND = a21.SPEED_OF_SOUND  # turns a range into its echo's round-trip time
+
+
+def steady_clock() -> Callable[[], float]:
+    """Wall-clock seconds that never jump: epoch time at start plus monotonic time since (an NTP
+    step mid-run would otherwise reorder the echoes' stamps)."""
+    wall0, mono0 = time.time(), time.monotonic()
+    return lambda: wall0 + (time.monotonic() - mono0)
 
 
 class DriverConfig(_Section):
@@ -176,13 +183,13 @@ class _Link:
 class A21Driver:
     """Drives a ring of A21 sensors over pyserial; iterate :meth:`frames` for live frames."""
 
-    def __init__(self, cfg: DriverConfig, clock=time.time) -> None:
+    def __init__(self, cfg: DriverConfig, clock: Callable[[], float] | None = None) -> None:
         if not cfg.ports:
             raise ValueError("no serial port given (--port PATH, or `ports:` in the config)")
         self.cfg = cfg
         self.geometry = RingGeometry.from_config(cfg.ring)
         self.groups = firing_groups(UltrasonicConfig(ring=cfg.ring, schedule=cfg.schedule))
-        self._clock = clock
+        self._clock = clock or steady_clock()
         n = cfg.ring.n_sensors
         self.stats = DriverStats([SensorStats() for _ in range(n)])
         self._links = [_Link(p, cfg.baudrate, cfg.reconnect_s, self.stats) for p in cfg.ports]

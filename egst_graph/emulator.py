@@ -127,13 +127,16 @@ class SimulatedRobot:
 
 
 def answer_delay(r: float, max_range: float, cfg: EmulatorConfig) -> float:
-    """Seconds from trigger to the first byte: the listening window of the echo's range grade."""
-    if math.isfinite(r) and r > 0:
+    """Seconds from trigger to the first byte: the listening window of the echo's range grade,
+    never shorter than the echo's own round trip (even with ``delay_scale`` < 1)."""
+    heard = math.isfinite(r) and r > 0
+    if heard:
         grade = min(math.ceil(r / max_range * cfg.range_grades), cfg.range_grades)
     else:  # no echo (or blind zone, nan): the sensor listens its whole window before answering
         grade = cfg.range_grades
     frac = (grade - 1) / (cfg.range_grades - 1) if cfg.range_grades > 1 else 1.0
-    return cfg.delay_scale * 1e-3 * (cfg.delay_min_ms + frac * (cfg.delay_max_ms - cfg.delay_min_ms))
+    window = cfg.delay_scale * 1e-3 * (cfg.delay_min_ms + frac * (cfg.delay_max_ms - cfg.delay_min_ms))
+    return max(window, 2.0 * (r if heard else max_range) / a21.SPEED_OF_SOUND)
 
 
 class _Port:

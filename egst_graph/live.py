@@ -9,9 +9,11 @@ The frames are produced in their own thread, so the ring keeps its firing schedu
 mapping step costs; a slow mapper shows up as growing latency, never as a slower ring.
 
 The output folder is refreshed every ``refresh_s`` (trajectory.tum, map.pgm/yaml, run.json,
-each written atomically) so another program can watch it; :meth:`LiveSession.finish` writes the
-final state, and with ``record`` the echoes as a SPEC bag, so the run can be mapped again
-offline (``egst map``).
+each written atomically) so another program can watch it; :meth:`LiveSession.finish` runs the
+mapper's final optimisation and writes the final state (plus map.png, and the ``egst/`` bag when
+``egst_bag`` is on), and with ``record`` the echoes as a SPEC bag, so the run can be mapped
+again offline (``egst map``). Memory per frame stays small: stamps and latencies as flat arrays,
+the echoes (when recording) as three flat arrays.
 """
 
 from __future__ import annotations
@@ -35,13 +37,15 @@ from pydantic import Field
 from egst_graph.config import _Section
 from egst_graph.driver import TimedFrame
 from egst_graph.frames import FrontendStep, RangeStream, Recording, RingGeometry, UltrasonicFrame
-from egst_graph.outputs import StageTimer, write_run_json, write_tum
+from egst_graph.outputs import StageTimer, write_egst_bag, write_run_json, write_tum
 
 
 class LiveConfig(_Section):
     refresh_s: float = Field(2.0, gt=0.0, le=3600.0, description="period of the output refresh in --out DIR")
     status_s: float = Field(1.0, gt=0.0, le=60.0, description="period of the status line")
     latency_window: int = Field(100, ge=1, le=100_000, description="frames in the status line's latency figures")
+    egst_bag: bool = Field(False, description="also write the egst/ bag at the end; keeps every frame's "
+                           "generated scan in memory (about 12 KB a frame), so off for long runs")
 
 
 class FrontEndLike(Protocol):
@@ -144,8 +148,12 @@ class _Recorder:
         self.ranges.extend(echoes.ranges.tolist())
 
     def stream(self) -> RangeStream:
-        # Copies (np.array), never views: a live buffer view would forbid the arrays to grow.
-        return RangeStream(np.array(self.stamps, float), np.array(self.sensor, np.int64), np.array(self.ranges, float))
+        """The echoes in stamp order (a bag's topic must be monotonic; a sensor whose answer beats
+        its own echo time would break that). Copies (np.array), never views: a live view of an
+        array's buffer would forbid it to grow."""
+        t = np.array(self.stamps, float)
+        order = np.argsort(t, kind="stable")
+        return RangeStream(t[order], np.array(self.sensor, np.int64)[order], np.array(self.ranges, float)[order])
 
 
 class LiveSession:
@@ -165,6 +173,7 @@ class LiveSession:
         self.latency_ms = array("d")  # every frame's, for run.json and the flatness check (8 bytes a frame)
         self._recent: deque[tuple[float, float]] = deque(maxlen=cfg.latency_window)  # (wall time, latency ms)
         self.timer = StageTimer()
+        self._kept: list[tuple[FrontendStep, Any]] | None = [] if cfg.egst_bag else None
         self._t_start = time.time()
         self._last_refresh = self._last_status = time.perf_counter()
 
@@ -174,7 +183,10 @@ class LiveSession:
         with self.timer.stage("frontend"):
             step = self.frontend.step(tf.frame)
         with self.timer.stage("mapper"):
-            pose = np.asarray(self.mapper.step(step).pose, float)
+            out = self.mapper.step(step)
+        pose = np.asarray(out.pose, float)
+        if self._kept is not None:
+            self._kept.append((step, out))
         latency = time.perf_counter() - tf.received
         self.stamps.append(tf.frame.stamp)
         self.latency_ms.append(latency * 1e3)
@@ -221,6 +233,8 @@ class LiveSession:
             grid = self.mapper.occupancy()
             grid.save(self.out_dir)
             grid.save_png(self.out_dir / "map.png", {"estimate": traj})
+            if self._kept:
+                self._write_egst_bag(traj)
         summary = self.summary()
         write_run_json(self.out_dir / "run.json", summary)
         return summary
@@ -229,6 +243,11 @@ class LiveSession:
         traj = np.asarray(self.mapper.trajectory(), float)
         write_tum(self.out_dir / "trajectory.tum", np.array(self.stamps, float)[:len(traj)], traj)
         return traj
+
+    def _write_egst_bag(self, traj: np.ndarray) -> None:
+        steps = [s for s, _ in self._kept]
+        odom = np.array([m.odom_pose for _, m in self._kept]), np.array([m.odom_cov for _, m in self._kept])
+        write_egst_bag(self.out_dir, steps, *odom, traj, np.array([m.cov for _, m in self._kept]))
 
     def summary(self) -> dict[str, Any]:
         lat = np.array(self.latency_ms, float)

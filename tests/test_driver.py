@@ -82,7 +82,7 @@ def test_garbage_and_bad_checksums_are_counted_and_skipped(tmp_path, protocol):
     emu = EmulatorConfig(protocol=protocol, garbage_prob=0.5, corrupt_prob=0.2, **FAST)
     with VirtualArray(StaticRanges(SCENE), ports, emu, seed=3):
         with A21Driver(DriverConfig(protocol=protocol, ports=tuple(ports), timeout_s=0.05)) as drv:
-            frames = [drv.cycle() for _ in range(8)]
+            frames = [drv.cycle() for _ in range(6)]
     assert all(f is not None for f in frames)
     readings = np.concatenate([f.readings.ranges for f in frames])
     sensors = np.concatenate([f.readings.sensor for f in frames])
@@ -98,7 +98,7 @@ def test_dead_sensor_is_marked_and_the_rest_keep_working(tmp_path, protocol):
     cfg = DriverConfig(protocol=protocol, ports=tuple(ports), timeout_s=0.05, dead_after=3, probe_every=4)
     with VirtualArray(StaticRanges(SCENE), ports, emu) as va:
         with A21Driver(cfg) as drv:
-            frames = [drv.cycle() for _ in range(12)]
+            frames = [drv.cycle() for _ in range(9)]
     assert drv.stats.summary()["dead_sensors"] == ["us_05"]
     s = drv.stats.sensors[4]
     assert s.dead and s.readings == 0
@@ -115,16 +115,16 @@ def test_port_vanishing_mid_run_is_survived(tmp_path, protocol):
     cfg = DriverConfig(protocol=protocol, ports=tuple(ports), timeout_s=0.05, reconnect_s=0.1)
     with VirtualArray(StaticRanges(SCENE), ports, EmulatorConfig(protocol=protocol, **FAST)) as va:
         with A21Driver(cfg) as drv:
-            unplug = threading.Timer(0.4, va.drop_port, (0, 0.6))
+            unplug = threading.Timer(0.3, va.drop_port, (0, 1.0))  # a cycle takes about 0.3 s
             unplug.start()
             t0 = time.perf_counter()
-            got = [(time.perf_counter() - t0, tf) for tf in drv.frames(stop=lambda: time.perf_counter() - t0 > 2.0)]
+            got = [(time.perf_counter() - t0, tf) for tf in drv.frames(stop=lambda: time.perf_counter() - t0 > 2.4)]
             unplug.join()
     assert drv.stats.disconnects >= 1 and drv.stats.reconnects >= 1
-    after = [tf for t, tf in got if t > 1.3]
+    after = [tf for t, tf in got if t > 1.9]
     assert after and same(after[-1].frame.ranges, SCENE)
-    if protocol == "a21-uart":  # the other 11 ports never stopped: sensor 1 lost only some cycles
-        during = [tf for t, tf in got if 0.5 < t < 0.9]
+    if protocol == "a21-uart":  # the other 11 ports never stopped: sensor 1 lost only its cycles
+        during = [tf for t, tf in got if 0.75 < t < 1.25]
         assert during and all(0 not in tf.readings.sensor for tf in during)
 
 

@@ -12,8 +12,8 @@ from egst_graph.config import UltrasonicConfig
 from egst_graph.driver import SPEED_OF_SOUND, A21Driver, DriverConfig
 from egst_graph.emulator import EmulatorConfig, SimulatedRobot, VirtualArray
 from egst_graph.frames import Recording, RingGeometry
-from egst_graph.live import LiveSession, in_thread, latency_figures, replay_frames
-from egst_graph.outputs import read_tum
+from egst_graph.live import LiveConfig, LiveSession, in_thread, latency_figures, replay_frames
+from egst_graph.outputs import read_egst_bag, read_tum
 from egst_graph.sensors.ultrasonic import simulate_ultrasonic
 from eval.bench_live import LiveOracle
 from eval.metrics import trajectory_errors
@@ -84,7 +84,8 @@ def _recording(duration: float, seed: int = 4) -> tuple[Recording, SimulatedRobo
 
 def test_replay_keeps_the_rate_and_the_recording_round_trips(tmp_path):
     rec, bot = _recording(3.0)
-    session = LiveSession(LiveOracle(bot.world, bot.pose), Mapper(GEOMETRY), tmp_path / "out", record=tmp_path / "again")
+    session = LiveSession(LiveOracle(bot.world, bot.pose), Mapper(GEOMETRY), tmp_path / "out",
+                          cfg=LiveConfig(egst_bag=True), record=tmp_path / "again")
     t0 = time.perf_counter()
     poses = list(session.poses(replay_frames(rec, rate=4.0)))
     wall = time.perf_counter() - t0
@@ -98,13 +99,16 @@ def test_replay_keeps_the_rate_and_the_recording_round_trips(tmp_path):
     np.testing.assert_allclose(again.ultrasonic.stamps, rec.ultrasonic.stamps[:n], atol=1e-9)
     assert np.array_equal(again.ultrasonic.sensor, rec.ultrasonic.sensor[:n])
     np.testing.assert_array_equal(again.ultrasonic.ranges, rec.ultrasonic.ranges[:n].astype(np.float32))
-    stamps, _ = read_tum(tmp_path / "out" / "trajectory.tum")
+    stamps, est = read_tum(tmp_path / "out" / "trajectory.tum")
     assert len(stamps) == len(frames)
+    egst = read_egst_bag(tmp_path / "out")
+    np.testing.assert_allclose(egst.stamps, stamps, atol=1e-6)
+    np.testing.assert_allclose(egst.map_poses, est, atol=1e-4)
 
 
 def test_outputs_are_refreshed_while_running(tmp_path):
     rec, bot = _recording(4.0)
-    session = LiveSession(LiveOracle(bot.world, bot.pose), Mapper(GEOMETRY), tmp_path, cfg=_fast_refresh())
+    session = LiveSession(LiveOracle(bot.world, bot.pose), Mapper(GEOMETRY), tmp_path, cfg=LiveConfig(refresh_s=0.05))
     seen = []
     for p in session.poses(replay_frames(rec, rate=0.0)):
         time.sleep(0.01)
@@ -112,12 +116,6 @@ def test_outputs_are_refreshed_while_running(tmp_path):
             seen.append(len(read_tum(tmp_path / "trajectory.tum")[0]))
     assert seen and seen[0] < len(rec.frames())  # written before the end, with what was there
     assert sorted(seen) == seen  # only ever growing, never a truncated file
-
-
-def _fast_refresh():
-    from egst_graph.live import LiveConfig
-
-    return LiveConfig(refresh_s=0.05)
 
 
 def test_in_thread_stops_and_passes_errors_on():
