@@ -5,7 +5,8 @@ Place recognition is a scan-context-like polar descriptor of the local submap ar
 invariant and picks candidates cheaply; the full descriptor compared under every sector shift
 scores them and gives a yaw guess. A candidate becomes a loop only if registering the current
 submap against the old one (kiss-icp + point-to-line, :mod:`backend.scan_to_map`) puts most
-points on the old map with small residuals. The graph then gets a robust (Cauchy) factor, so a
+points on the old map with small residuals, and the new submap covers most of the old one (a
+view that sees less than the old one would fit anywhere inside it). The graph then gets a robust (Cauchy) factor, so a
 closure that still slips through is down-weighted instead of bending the whole map.
 """
 
@@ -14,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from backend.scan_to_map import LocalMap, Match, ScanMatcher
 from egst_graph import se2
@@ -64,7 +66,7 @@ class LoopCloser:
     def __init__(self, matcher: ScanMatcher, rings: int = 10, sectors: int = 60, max_range: float = 5.0,
                  min_separation: int = 60, search_radius: float | None = 4.0, candidates: int = 3,
                  max_descriptor_distance: float = 0.4, min_inlier_fraction: float = 0.7,
-                 max_rms: float = 0.08, voxel_size: float = 0.1) -> None:
+                 max_rms: float = 0.08, min_coverage: float = 0.85, voxel_size: float = 0.1) -> None:
         self.matcher = matcher
         self.rings, self.sectors, self.max_range = rings, sectors, max_range
         self.min_separation = min_separation  # frames: recent keyframes are neighbours, not loops
@@ -73,6 +75,7 @@ class LoopCloser:
         self.max_descriptor_distance = max_descriptor_distance
         self.min_inlier_fraction = min_inlier_fraction
         self.max_rms = max_rms
+        self.min_coverage = min_coverage
         self.voxel_size = voxel_size
         self._index: list[int] = []
         self._keys: list[np.ndarray] = []  # ring occupancy, rotation invariant
@@ -82,8 +85,14 @@ class LoopCloser:
     def __len__(self) -> int:
         return len(self._index)
 
+    def _thin(self, points: np.ndarray) -> np.ndarray:
+        """One point per voxel: the fractions below then measure wall length, not beam density."""
+        _, first = np.unique(np.floor(points / self.voxel_size).astype(np.int64), axis=0, return_index=True)
+        return points[np.sort(first)]
+
     def add(self, index: int, submap: np.ndarray) -> None:
         """Remember keyframe ``index`` by its submap points (in its own frame)."""
+        submap = self._thin(submap)
         d = polar_descriptor(submap, self.rings, self.sectors, self.max_range)
         self._index.append(index)
         self._descriptors.append(d)
@@ -95,6 +104,7 @@ class LoopCloser:
 
         ``poses[i]`` is the current estimate of pose i (for the search radius and the guess).
         """
+        submap = self._thin(submap)
         old = [n for n, i in enumerate(self._index) if i <= index - self.min_separation]
         if not old or len(submap) < self.matcher.min_points:
             return None
@@ -128,8 +138,19 @@ class LoopCloser:
         guesses = [from_estimate, np.array([from_estimate[0], from_estimate[1], se2.wrap(yaw)])]
         weights = np.ones(len(submap))
         fits = [m for m in (self.matcher.register(submap, weights, target, g) for g in guesses) if m is not None]
-        fits = [m for m in fits if m.inlier_fraction >= self.min_inlier_fraction and m.rms <= self.max_rms]
+        fits = [m for m in fits if m.inlier_fraction >= self.min_inlier_fraction and m.rms <= self.max_rms
+                and self._coverage(m.pose, submap, self._submaps[n]) >= self.min_coverage]
         if not fits:
             return None
         m = min(fits, key=lambda f: f.rms)
         return Loop(i, index, m.pose, m.cov, dist, m)
+
+    def _coverage(self, rel: np.ndarray, submap: np.ndarray, old: np.ndarray) -> float:
+        """Fraction of the old submap's points, within range of the new pose, that the new submap
+        also has (within 2 voxels): the new view must explain the old one too, not just fit in it."""
+        here = se2.transform_points(rel, submap)
+        reach = np.linalg.norm(old - rel[:2], axis=1) <= self.max_range - 0.5
+        if reach.sum() == 0:
+            return 0.0
+        d, _ = cKDTree(here).query(old[reach], distance_upper_bound=2 * self.voxel_size)
+        return float(np.mean(np.isfinite(d)))

@@ -83,6 +83,7 @@ class LoopConfig(_Section):
     max_descriptor_distance: float = Field(0.4, gt=0.0, le=1.0)
     min_inlier_fraction: float = Field(0.7, gt=0.0, le=1.0)
     max_rms: float = Field(0.08, gt=0.0, le=1.0, description="m")
+    min_coverage: float = Field(0.85, gt=0.0, le=1.0, description="share of the old submap the new one must also show")
     kernel_width: float = Field(1.0, gt=0.0, le=100.0, description="Cauchy threshold, sigmas")
     cov_scale: float = Field(4.0, gt=0.0, le=1e4)
     rebuild_frames: int = Field(30, ge=1, description="recent frames re-inserted into the local map after a loop")
@@ -170,7 +171,8 @@ class Mapper:
         lp = c.loops
         self.loops = LoopCloser(self.matcher, max_range=geometry.max_range, min_separation=lp.min_separation,
                                 search_radius=lp.search_radius, max_descriptor_distance=lp.max_descriptor_distance,
-                                min_inlier_fraction=lp.min_inlier_fraction, max_rms=lp.max_rms)
+                                min_inlier_fraction=lp.min_inlier_fraction, max_rms=lp.max_rms,
+                                min_coverage=lp.min_coverage)
         self.grid = OccupancyGrid(c.grid.resolution)
         self._integrated_at: list[np.ndarray] = []  # the pose each frame's scan went into the grid at
         self.counters = Counters()
@@ -322,27 +324,35 @@ class Mapper:
 
     def _close_loops(self, k: int, pose: np.ndarray, events: list[str]) -> None:
         """Keyframe k: look for a loop, then remember k. The submap is the local map near the robot."""
-        lp = self.cfg.loops
         world = self.local_map.points()
         near = world[np.linalg.norm(world - pose[:2], axis=1) <= self.geometry.max_range]
         submap = se2.transform_points(se2.inverse(pose), near)
         loop = self.loops.detect(k, submap, _PoseLookup(self.graph)) if len(self.loops) else None
         self.loops.add(k, submap)
-        if loop is None:
-            return
-        self.graph.add_loop(loop.i, loop.j, loop.rel, loop.cov * lp.cov_scale, "cauchy", lp.kernel_width)
+        if loop is not None:
+            self.add_loop(loop.i, loop.j, loop.rel, loop.cov, events,
+                          f"descriptor {loop.descriptor_distance:.2f}, inliers {loop.match.inlier_fraction:.0%}, "
+                          f"rms {loop.match.rms * 100:.1f} cm")
+
+    def add_loop(self, i: int, j: int, rel: np.ndarray, cov: np.ndarray, events: list[str] | None = None,
+                 why: str = "") -> bool:
+        """A loop closure ``j`` seen from ``i`` as a Cauchy factor; False if, after optimisation,
+        the kernel has over-ruled it (its residual is still beyond the 99 % chi-square bound)."""
+        lp = self.cfg.loops
+        events = self.events if events is None else events
+        cov = cov * lp.cov_scale
+        self.graph.add_loop(i, j, rel, cov, "cauchy", lp.kernel_width)
         self.graph.update()
-        # A loop whose residual stays large after optimisation has been over-ruled by the kernel.
-        d = _log(se2.between(loop.rel, se2.between(self.graph.pose(loop.i), self.graph.pose(loop.j))))
-        m2 = float(d @ np.linalg.solve(loop.cov * lp.cov_scale, d))
+        d = _log(se2.between(rel, se2.between(self.graph.pose(i), self.graph.pose(j))))
+        m2 = float(d @ np.linalg.solve(cov, d))
         if m2 > chi2.ppf(0.99, 3):
             self.counters.loops_rejected += 1
-            events.append(f"loop {loop.i}->{loop.j} over-ruled by the robust kernel (chi2 {m2:.1f})")
-            return
+            events.append(f"loop {i}->{j} over-ruled by the robust kernel (chi2 {m2:.1f}){': ' + why if why else ''}")
+            return False
         self.counters.loops_added += 1
-        events.append(f"loop closed {loop.i}->{loop.j} (descriptor {loop.descriptor_distance:.2f}, "
-                      f"inliers {loop.match.inlier_fraction:.0%}, rms {loop.match.rms * 100:.1f} cm)")
-        self._rebuild_local_map(k)
+        events.append(f"loop closed {i}->{j}{' (' + why + ')' if why else ''}")
+        self._rebuild_local_map(len(self.stamps) - 1)
+        return True
 
     def _rebuild_local_map(self, k: int) -> None:
         first = max(0, k + 1 - self.cfg.loops.rebuild_frames)

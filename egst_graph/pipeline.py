@@ -199,6 +199,25 @@ class MappingRun:
         }
 
 
+def mapper_config(path: str | Path | None = None, backend: str | None = None, scan_to_map: bool = True,
+                  echo: bool = True, loops: bool = True, fixed_cov: bool = False):
+    """The back-end config from a YAML file (default: the built-in defaults) with the CLI's
+    switches applied on top; a bad key or value is a ``ConfigError`` naming it."""
+    from backend.mapper import MapperConfig
+    from egst_graph.config import build, load_yaml
+
+    data = load_yaml(path) if path is not None else {}
+    source = str(path) if path is not None else "defaults"
+    if backend is not None:
+        data["backend"] = backend
+    for section, on in (("scan_to_map", scan_to_map), ("echo", echo), ("loops", loops)):
+        if not on:
+            data.setdefault(section, {})["enabled"] = False
+    if fixed_cov:
+        data.setdefault("odometry", {})["covariance"] = "fixed"
+    return build(MapperConfig, data, source)
+
+
 def run_map(rec: Recording, out: str | Path, frontend: FrontEndLike, mapper_config=None,
             truth: Truth | None = None, info: RunInfo | None = None, flush_frames: int = 300) -> dict[str, Any]:
     """Map ``rec`` with ``frontend`` and the back end; write SPEC section 3 outputs to ``out``."""

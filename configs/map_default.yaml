@@ -1,0 +1,56 @@
+# Back-end configuration of `egst map` / `egst live` (backend.mapper.MapperConfig).
+# Every ingredient can be switched for the ablation; the CLI flags --backend, --no-scan-to-map,
+# --no-echo, --no-loops and --fixed-cov override the matching keys here.
+
+backend: graph            # none = the paper's plain composition of relative poses; graph = GTSAM pose graph
+final_batch: true         # offline: batch Levenberg-Marquardt over the whole graph at the end
+
+odometry:                 # the front end's relative poses, one between factor per frame
+  covariance: learned     # learned = the pose head's covariance; fixed = fixed_sigmas
+  fixed_sigmas: [0.06, 0.06, 0.035]   # x m, y m, yaw rad per frame
+  kernel: none            # none | huber | cauchy
+  kernel_width: 2.0       # standard deviations
+  gap_s: 1.0              # a longer gap between frames means the motion is unknown ...
+  gap_sigmas: [0.5, 0.5, 0.5]         # ... and the covariance grows by this per second (m, m, rad)
+
+scan_to_map:              # the generated scan registered on the local voxel map (kiss-icp)
+  enabled: true
+  min_confidence: 0.5     # beams below this confidence are not registered
+  voxel_size: 0.10        # m
+  points_per_voxel: 4
+  radius: 7.0             # m of map kept around the robot: flat per-frame cost
+  max_correspondence: 0.5 # m
+  kernel: 0.05            # kiss-icp Geman-McClure scale
+  min_points: 30
+  min_sigma: 0.03         # m: floor on the residual spread
+  cov_scale: 4.0          # scan points of one frame are not independent: inflate the covariance
+  gate: 0.99              # chi-square acceptance probability against the odometry (3 dof)
+  warmup_frames: 3
+
+echo:                     # the 12 raw readings fitted to the map through the cone model
+  enabled: true
+  incidence_deg: 30.0     # a surface answers when its normal is within this of the ray
+  sigma: 0.05             # m: reading noise plus map error
+  huber: 2.0              # sigmas
+  min_readings: 5
+  cov_scale: 1.0
+  gate: 0.99
+
+loops:                    # place recognition (polar descriptor) + registration, Cauchy loop factors
+  enabled: true
+  every: 3                # a keyframe every this many frames
+  min_separation: 90      # frames between a keyframe and its candidates
+  search_radius: 4.0      # m around the current estimate; null = anywhere
+  max_descriptor_distance: 0.4
+  min_inlier_fraction: 0.7
+  max_rms: 0.08           # m
+  min_coverage: 0.85      # share of the old submap (within range) that the new one also shows
+  kernel_width: 1.0       # Cauchy, sigmas
+  cov_scale: 4.0
+  rebuild_frames: 30      # recent frames re-inserted into the local map after a loop
+
+grid:                     # the occupancy map (SPEC section 3)
+  resolution: 0.05        # m per cell
+  min_confidence: 0.3     # beams below this are left out of the map
+  max_range: 5.0          # m
+  free_beyond: false      # a confident "nothing within range" beam clears up to max_range

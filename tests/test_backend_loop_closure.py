@@ -1,0 +1,66 @@
+"""Loop closure: the descriptor finds a revisited place and its yaw; verification rejects a
+place that only looks similar."""
+
+import numpy as np
+
+from backend.loop_closure import LoopCloser, descriptor_distance, polar_descriptor
+from backend.scan_to_map import ScanMatcher
+from egst_graph import se2
+from egst_graph.frames import scan_angles
+from egst_graph.raycast import cast
+from egst_graph.world import polygon_segments
+
+L_ROOM = polygon_segments(np.array([[0, 0], [7, 0], [7, 3], [3, 3], [3, 6], [0, 6]], float))
+RECT = polygon_segments(np.array([[0, 0], [7, 0], [7, 6], [0, 6]], float))
+SMALL = polygon_segments(np.array([[0, 0], [7, 0], [7, 4.5], [0, 4.5]], float))
+
+
+def _submap(pose, segments, noise=0.01, seed=0):
+    """Scan end points in the pose's frame, as the mapper's local submap would hold them."""
+    a = scan_angles()
+    r = cast(np.broadcast_to(pose[:2], (len(a), 2)), pose[2] + a, segments, 5.0).distance
+    ok = np.isfinite(r)
+    pts = np.stack([r[ok] * np.cos(a[ok]), r[ok] * np.sin(a[ok])], axis=1)
+    return pts + np.random.default_rng(seed).normal(0, noise, pts.shape)
+
+
+def test_descriptor_shift_gives_the_yaw():
+    p = np.array([1.5, 1.5, 0.0])
+    a = polar_descriptor(_submap(p, L_ROOM), 10, 60, 5.0)
+    b = polar_descriptor(_submap(p + [0, 0, np.radians(42)], L_ROOM), 10, 60, 5.0)  # 7 sectors
+    dist, shift = descriptor_distance(b, a)
+    assert dist < 0.3
+    assert -shift * 6 % 360 == 42  # b's frame is turned by +42 deg: roll by -7 sectors
+
+
+def test_detects_a_revisit_and_measures_it():
+    closer = LoopCloser(ScanMatcher(kernel=0.05), min_separation=50)
+    first, later = np.array([1.5, 1.5, 0.2]), np.array([1.7, 1.4, 1.1])
+    closer.add(0, _submap(first, L_ROOM))
+    drift = np.array([0.3, -0.25, 0.15])  # the estimate of the later pose has drifted
+    poses = {0: first, 100: se2.compose(later, drift)}
+    loop = closer.detect(100, _submap(later, L_ROOM, seed=1), poses)
+    assert loop is not None and (loop.i, loop.j) == (0, 100)
+    true_rel = se2.between(first, later)
+    assert np.abs(loop.rel[:2] - true_rel[:2]).max() < 0.03
+    assert abs(se2.wrap(loop.rel[2] - true_rel[2])) < np.radians(1)
+
+
+def test_rejects_a_different_place():
+    closer = LoopCloser(ScanMatcher(kernel=0.05), min_separation=50)
+    p = np.array([1.5, 1.5, 0.0])
+    closer.add(0, _submap(p, L_ROOM))
+    # a smaller room shares the corner at (0, 0), but its wall y = 4.5 is nowhere in the L room
+    assert closer.detect(100, _submap(p, SMALL, seed=1), {0: p, 100: p}) is None
+    # a 7 x 6 room: every wall it shows is also in the L room, but it lacks the L's inner corner
+    # (about a third of the old view): a subset of the old view is not the same place
+    assert closer.detect(100, _submap(p, RECT, seed=1), {0: p, 100: p}) is None
+
+
+def test_recent_and_far_keyframes_are_not_candidates():
+    closer = LoopCloser(ScanMatcher(kernel=0.05), min_separation=50, search_radius=2.0)
+    p = np.array([1.5, 1.5, 0.0])
+    closer.add(0, _submap(p, L_ROOM))
+    assert closer.detect(30, _submap(p, L_ROOM), {0: p, 30: p}) is None  # too recent
+    far = p + [3.0, 0, 0]
+    assert closer.detect(100, _submap(p, L_ROOM), {0: p, 100: far}) is None  # estimate says far away
