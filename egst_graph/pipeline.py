@@ -204,10 +204,13 @@ def mapper_config(path: str | Path | None = None, backend: str | None = None, sc
     """The back-end config from a YAML file (default: the built-in defaults) with the CLI's
     switches applied on top; a bad key or value is a ``ConfigError`` naming it."""
     from backend.mapper import MapperConfig
-    from egst_graph.config import build, load_yaml
+    from egst_graph.config import ConfigError, build, load_yaml
 
     data = load_yaml(path) if path is not None else {}
     source = str(path) if path is not None else "defaults"
+    for section in ("scan_to_map", "echo", "loops", "odometry"):
+        if not isinstance(data.get(section, {}), dict):
+            raise ConfigError(f"{source}: {section}: must be a mapping, got {data[section]!r}")
     if backend is not None:
         data["backend"] = backend
     for section, on in (("scan_to_map", scan_to_map), ("echo", echo), ("loops", loops)):

@@ -1,0 +1,93 @@
+"""The incremental mapper on a small simulated recording, with the oracle-with-noise front end."""
+
+import numpy as np
+import pytest
+
+from backend.mapper import Mapper, MapperConfig
+from backend.oracle_frontend import OracleFrontEnd
+from egst_graph import se2
+from egst_graph.config import ConfigError, SimConfig, build
+from egst_graph.simulate import simulate
+from eval.metrics import trajectory_errors
+
+
+@pytest.fixture(scope="module")
+def recording():
+    rec, truth = simulate(SimConfig(world="paper-room", duration=30, seed=11))
+    return rec, truth, rec.frames()
+
+
+def _run(recording, cfg: dict, seed: int = 2, finish: bool = True):
+    rec, truth, frames = recording
+    front = OracleFrontEnd(truth, rec.ring, seed=seed)
+    mapper = Mapper(rec.ring, build(MapperConfig, cfg))
+    for f in frames:
+        mapper.step(front.step(f))
+    return mapper, (mapper.finish() if finish else mapper.trajectory())
+
+
+def _ate(recording, traj):
+    truth = recording[1]
+    return trajectory_errors(truth.frame_stamps, traj, truth.frame_stamps, truth.poses).ate_rmse
+
+
+def test_graph_beats_plain_composition(recording):
+    _, plain = _run(recording, {"backend": "none"})
+    mapper, graph = _run(recording, {"loops": {"enabled": False}})
+    assert mapper.counters.scan_to_map_added > 0.8 * len(graph)
+    assert _ate(recording, graph) < 0.5 * _ate(recording, plain)
+    # the odometry the mapper reports is the plain composition of the same relative poses
+    assert np.allclose(np.asarray(mapper.odom), plain)
+
+
+def test_incremental_and_batch_agree(recording):
+    mapper, _ = _run(recording, {"loops": {"enabled": False}}, finish=False)
+    incremental = mapper.trajectory()
+    batch = mapper.finish()
+    assert np.abs(incremental[:, :2] - batch[:, :2]).max() < 0.01
+    assert np.abs(se2.wrap(incremental[:, 2] - batch[:, 2])).max() < np.radians(0.5)
+
+
+def test_false_loop_closure_is_overruled(recording):
+    mapper, before = _run(recording, {"loops": {"enabled": False}}, finish=False)
+    truth = recording[1].poses
+    true_rel = se2.between(truth[5], truth[80])
+    wrong = se2.compose(true_rel, np.array([1.2, -0.8, 0.6]))
+    accepted = mapper.add_loop(5, 80, wrong, np.diag([0.02, 0.02, 0.01]) ** 2)
+    assert not accepted and mapper.counters.loops_rejected == 1
+    after = mapper.finish()
+    assert _ate(recording, after) < _ate(recording, before) + 0.02  # the map is not wrecked
+    assert any("over-ruled" in e for e in mapper.events)
+
+
+def test_true_loop_closure_is_accepted(recording):
+    mapper, _ = _run(recording, {"loops": {"enabled": False}}, finish=False)
+    truth = recording[1].poses
+    assert mapper.add_loop(5, 80, se2.between(truth[5], truth[80]), np.diag([0.02, 0.02, 0.01]) ** 2)
+
+
+def test_frontend_nonsense_and_gaps_keep_going(recording):
+    rec, truth, frames = recording
+    front = OracleFrontEnd(truth, rec.ring, seed=4)
+    mapper = Mapper(rec.ring)
+    for k, f in enumerate(frames):
+        step = front.step(f)
+        if k == 20:  # a front end that emits a non-finite pose
+            step = type(step)(step.frame, step.scan, step.confidence, np.full(3, np.nan), step.rel_cov)
+        mapper.step(step)
+    assert any("non-finite" in e for e in mapper.events)
+    assert np.all(np.isfinite(mapper.finish()))
+
+
+def test_config_errors_name_the_key():
+    with pytest.raises(ConfigError, match="scan_to_map.radius"):
+        build(MapperConfig, {"scan_to_map": {"radius": -1}}, "test.yaml")
+    with pytest.raises(ConfigError, match="echo.colour: unknown key"):
+        build(MapperConfig, {"echo": {"colour": 1}}, "test.yaml")
+
+
+def test_occupancy_is_rebuilt_at_the_final_poses(recording):
+    mapper, traj = _run(recording, {"loops": {"enabled": False}})
+    grid = mapper.occupancy()
+    assert np.abs(np.asarray(mapper._integrated_at)[:, :2] - traj[:, :2]).max() <= 0.02
+    assert len(grid.occupied_points()) > 100
