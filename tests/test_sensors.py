@@ -8,7 +8,7 @@ from egst_graph.config import LidarConfig, MocapConfig, RingConfig, UltrasonicCo
 from egst_graph.frames import PoseStream, scan_angles
 from egst_graph.raycast import cast
 from egst_graph.sensors import labels, lidar, mocap, ultrasonic
-from egst_graph.sensors.fan import cast_fans
+from egst_graph.sensors.fan import cast_fans, cast_rays
 from egst_graph.world import Smoke, World, circle_segments, material_id, polygon_segments
 
 QUIET = dict(range_noise_const=0.0, range_noise_frac=0.0, resolution=0.0, dropout_prob=0.0, invalid_prob=0.0)
@@ -61,6 +61,20 @@ def test_oblique_smooth_wall_is_missed_but_rough_foam_is_heard(smooth):
     assert np.isfinite(heard).mean() > 0.9
     # The nearest point of the wall inside the cone (edge ray, 1.45 m) to the axis hit (2 m).
     assert np.all((heard > 1.4) & (heard <= 2.0 + 1e-9))
+
+
+def test_concave_corner_returns_the_ping_even_from_mirror_walls():
+    # Two metal walls meeting at a right angle 2 m ahead, each 45 deg to the sensor axis.
+    left, right = np.array([2.0, 0.0, -1.0, 3.0]), np.array([2.0, 0.0, -1.0, -3.0])
+    cfg = one_sensor(**QUIET)
+    assert np.all(np.isposinf(ping(world((left, "metal")), cfg).ranges))
+    assert np.all(np.isposinf(ping(world((right, "metal")), cfg).ranges))
+    r = ping(world((left, "metal"), (right, "metal")), cfg).ranges
+    # A retro-reflector: the echo reads about the distance to the corner.
+    assert np.all(np.abs(r - 2.0) < 0.05)
+    # The same walls as a convex corner (the edge of a metal box) send every ray away: nothing.
+    box_edge = world((np.array([2.0, 0.0, 5.0, 3.0]), "metal"), (np.array([2.0, 0.0, 5.0, -3.0]), "metal"))
+    assert np.all(np.isposinf(ping(box_edge, cfg).ranges))
 
 
 def test_too_close_reads_minus_inf_and_empty_space_plus_inf():
@@ -216,24 +230,27 @@ def test_lidar_beams_are_timed_so_a_turning_robot_skews_the_scan():
     assert np.max(np.abs(r[ok] - static)) > 0.5
 
 
-def test_fan_cast_equals_plain_cast():
+@pytest.mark.parametrize("n_rays, step, stray", [(720, 2 * np.pi / 720, 0.05), (17, np.radians(65) / 16, 0.05),
+                                                  (33, np.radians(65) / 32, 0.0)])
+def test_fan_cast_equals_plain_cast(n_rays, step, stray):
     rng = np.random.default_rng(3)
     segs = np.concatenate([polygon_segments(np.array([[0, 0], [7, 0], [7, 5], [0, 5]], float)),
                            circle_segments((2, 2), 0.3, 16), rng.random((30, 4)) * [7, 5, 7, 5]])
-    for n_rays, step in [(720, 2 * np.pi / 720), (17, np.radians(65) / 16)]:
-        f = 50
-        centre = rng.random((f, 2)) * [6, 4] + 0.5
-        spread, slack = rng.random(f) * 0.05, rng.random(f) * 0.05
-        start = rng.uniform(-np.pi, np.pi, f)
-        angles = start[:, None] + np.arange(n_rays) * step + rng.uniform(-1, 1, (f, n_rays)) * slack[:, None]
-        th = rng.uniform(0, 2 * np.pi, (f, n_rays))
-        origins = centre[:, None] + rng.random((f, n_rays, 1)) * spread[:, None, None] * np.stack(
-            [np.cos(th), np.sin(th)], -1)
-        got = cast_fans(origins, angles, start, step, segs, 4.0, centre, spread, slack)
-        ref = cast(origins.reshape(-1, 2), angles.reshape(-1), segs, 4.0)
-        assert np.array_equal(got.segment.reshape(-1), ref.segment)
-        assert np.allclose(got.distance.reshape(-1), ref.distance)
-        assert np.allclose(got.cos_incidence.reshape(-1), ref.cos_incidence)
+    f = 50
+    centre = rng.random((f, 2)) * [6, 4] + 0.5
+    spread, slack = rng.random(f) * stray, rng.random(f) * stray
+    start = rng.uniform(-np.pi, np.pi, f)
+    angles = start[:, None] + np.arange(n_rays) * step + rng.uniform(-1, 1, (f, n_rays)) * slack[:, None]
+    th = rng.uniform(0, 2 * np.pi, (f, n_rays))
+    origins = centre[:, None] + rng.random((f, n_rays, 1)) * spread[:, None, None] * np.stack(
+        [np.cos(th), np.sin(th)], -1)
+    got = cast_fans(origins, angles, start, step, segs, 4.0, centre, spread, slack)
+    ref = cast(origins.reshape(-1, 2), angles.reshape(-1), segs, 4.0)
+    assert np.array_equal(got.segment.reshape(-1), ref.segment)
+    assert np.allclose(got.distance.reshape(-1), ref.distance)
+    assert np.allclose(got.cos_incidence.reshape(-1), ref.cos_incidence)
+    loose = cast_rays(origins.reshape(-1, 2), angles.reshape(-1), segs, 4.0)
+    assert np.array_equal(loose.segment, ref.segment) and np.allclose(loose.distance, ref.distance)
 
 
 def test_mocap_rate_and_millimetre_noise():

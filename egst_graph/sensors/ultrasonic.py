@@ -18,7 +18,9 @@ One ping through the model:
 4. The time of flight is converted with the speed of sound the sensor assumes, then noise,
    quantisation and the range limits (SPEC encoding: ``+inf`` nothing heard within range, ``-inf``
    nearer than ``min_range``), dropouts (``+inf``) and garbled readings (``nan``).
-5. With the grouped schedule, a sensor may hear the echo of a group-mate's ping (crosstalk).
+5. A concave corner sends the ping back even from mirror-like walls (two specular bounces: a
+   retro-reflector), so corners are heard where each wall alone would be missed.
+6. With the grouped schedule, a sensor may hear the echo of a group-mate's ping (crosstalk).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import numpy as np
 from egst_graph import se2
 from egst_graph.config import UltrasonicConfig
 from egst_graph.frames import PoseStream, RangeStream
-from egst_graph.sensors.fan import cast_fans
+from egst_graph.sensors.fan import cast_fans, cast_rays
 from egst_graph.world import MATERIALS, World
 
 # Air absorption of 40 kHz sound at room conditions, about 1.3 dB/m (ISO 9613-1), in nepers per metre.
@@ -132,16 +134,81 @@ def _first_echo(world: World, poses: np.ndarray, cfg: UltrasonicConfig, horizon:
     mat = world.materials[np.maximum(hits.segment, 0)]
     inc = np.arccos(np.clip(hits.cos_incidence, 0.0, 1.0))
     lobe = np.exp(-((inc / _SPECULAR_WIDTH[mat]) ** 2)) + _DIFFUSE[mat] * hits.cos_incidence
-    # Gain pattern g(phi) = exp(-k phi^2) with g(0) = 1, g(fov / 2) = edge_gain; squared: send and receive.
-    gain2 = np.exp(2.0 * np.log(cfg.edge_gain) * (phi / half) ** 2)
-    r = hits.distance
-    loss = np.minimum(1.0, _REFERENCE_RANGE / r) * np.exp(-2.0 * _ABSORPTION_NP_PER_M * np.maximum(r - _REFERENCE_RANGE, 0.0))
-    amplitude = _REFLECTIVITY[mat] * lobe * gain2[None, :] * loss
-    threshold = cfg.detection_threshold * np.exp(_THRESHOLD_JITTER * rng.normal(size=(len(poses), 1)))
-    heard = np.where(amplitude > threshold, r, np.inf)
+    gain = _gain(phi, half, cfg.edge_gain)
+    amplitude = _REFLECTIVITY[mat] * lobe * gain[None, :] ** 2 * _loss(hits.distance)  # gain: send and receive
+    threshold = cfg.detection_threshold * np.exp(_THRESHOLD_JITTER * rng.normal(size=len(poses)))
+    heard = np.where(amplitude > threshold[:, None], hits.distance, np.inf)
     first = np.argmin(heard, axis=1)
     rows = np.arange(len(poses))
-    return heard[rows, first], angles[rows, first]
+    dist, bearing = heard[rows, first], angles[rows, first]
+    corner, corner_bearing = _corner_echoes(world, poses, angles, hits, dist, gain, half, cfg.edge_gain, threshold,
+                                            horizon)
+    earlier = corner < dist
+    return np.where(earlier, corner, dist), np.where(earlier, corner_bearing, bearing)
+
+
+def _corner_echoes(world: World, poses: np.ndarray, angles: np.ndarray, hits, direct: np.ndarray, gain: np.ndarray,
+                   half: float, edge_gain: float, threshold: np.ndarray, horizon: float) -> tuple[np.ndarray, np.ndarray]:
+    """Echoes that bounce twice, mirror-like, and come back: a concave corner is a retro-reflector.
+
+    Each ray is reflected specularly where it first hits, cast on, and reflected again; the echo
+    is heard when that second mirror direction points back at the sensor (within the second
+    surface's specular width) and clears the threshold after both reflections, the transducer
+    gain at the sending and the arriving angle, and the loss over half the path. Reads half the
+    path length. The return leg is taken as unobstructed (in a corner, it is). Returns the
+    earliest such echo of every ping (``inf`` if none) and the bearing it arrives from.
+    """
+    out, out_bearing = np.full(len(poses), np.inf), np.zeros(len(poses))
+    # Going out and back over two surfaces is never shorter than twice the first hit, so only rays
+    # whose first hit is nearer than the ping's direct echo can beat it, and their amplitude is
+    # at most reflectivity x sending gain x loss at that first hit.
+    bound = _REFLECTIVITY[world.materials[np.maximum(hits.segment, 0)]] * gain[None, :] * _loss(hits.distance)
+    ping, ray = np.nonzero((hits.segment >= 0) & (hits.distance < direct[:, None]) & (bound > threshold[:, None]))
+    if len(ping) == 0:
+        return out, out_bearing
+    sensor = poses[ping, :2]
+    d = np.stack([np.cos(angles[ping, ray]), np.sin(angles[ping, ray])], axis=1)
+    seg1 = hits.segment[ping, ray]
+    p1 = sensor + (hits.distance[ping, ray, None] - 1e-6) * d  # just in front of the surface
+    d1 = _mirror(d, world.segments[seg1])
+    second = cast_rays(p1, np.arctan2(d1[:, 1], d1[:, 0]), world.segments, 2.0 * horizon)
+    ok = np.flatnonzero(second.segment >= 0)
+    ping, ray, sensor, p1, d1, seg1 = ping[ok], ray[ok], sensor[ok], p1[ok], d1[ok], seg1[ok]
+    seg2, r2 = second.segment[ok], second.distance[ok]
+    p2 = p1 + r2[:, None] * d1
+    d2 = _mirror(d1, world.segments[seg2])
+    back = sensor - p2
+    r_back = np.hypot(back[:, 0], back[:, 1])
+    path = hits.distance[ping, ray] + r2 + r_back
+    off_mirror = np.arccos(np.clip(np.sum(d2 * back, axis=1) / r_back, -1.0, 1.0))
+    arrival = np.arctan2(-back[:, 1], -back[:, 0])  # direction of the echo's source seen from the sensor
+    m1, m2 = world.materials[seg1], world.materials[seg2]
+    amplitude = (_REFLECTIVITY[m1] * _REFLECTIVITY[m2] * np.exp(-((off_mirror / _SPECULAR_WIDTH[m2]) ** 2))
+                 * gain[ray] * _gain(se2.wrap(arrival - poses[ping, 2]), half, edge_gain) * _loss(path / 2.0))
+    heard = np.flatnonzero((amplitude > threshold[ping]) & (path / 2.0 < horizon))
+    np.minimum.at(out, ping[heard], path[heard] / 2.0)
+    winner = heard[path[heard] / 2.0 == out[ping[heard]]]
+    out_bearing[ping[winner]] = arrival[winner]
+    return out, out_bearing
+
+
+def _mirror(d: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """Directions ``d (K, 2)`` reflected specularly off the paired segments ``(K, 4)``."""
+    e = segments[:, 2:] - segments[:, :2]
+    n = np.stack([-e[:, 1], e[:, 0]], axis=1) / np.hypot(e[:, 0], e[:, 1])[:, None]
+    return d - 2.0 * np.sum(d * n, axis=1, keepdims=True) * n
+
+
+def _gain(phi: np.ndarray, half: float, edge_gain: float) -> np.ndarray:
+    """Transducer sensitivity off axis: Gaussian, g(0) = 1, g(fov / 2) = edge_gain."""
+    return np.exp(np.log(edge_gain) * (phi / half) ** 2)
+
+
+def _loss(r: np.ndarray) -> np.ndarray:
+    """Spherical spreading (receiver saturated inside the reference range) and air absorption, out and back."""
+    with np.errstate(divide="ignore"):
+        spreading = np.minimum(1.0, _REFERENCE_RANGE / r)
+    return spreading * np.exp(-2.0 * _ABSORPTION_NP_PER_M * np.maximum(r - _REFERENCE_RANGE, 0.0))
 
 
 def _crosstalk(fire: np.ndarray, poses: np.ndarray, dist: np.ndarray, bearing: np.ndarray, prob: float,
