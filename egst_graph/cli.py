@@ -135,3 +135,144 @@ def frontend(
         fail(str(err))
     t = run["timings"]["frontend"]
     typer.echo(f"wrote {out}: {run['frames']} frames, front end {t['median_ms']:.1f} ms per frame (median)")
+
+
+@app.command()
+def emulate(
+    world: str = typer.Argument(..., help="world name (paper-room, corridor, ...) or floorplan:PATH:WxH"),
+    link: list[str] = typer.Option(..., "--link", help="where to symlink the port; UART: one PATH gives PATH01..PATH12, or repeat per sensor"),
+    protocol: str = typer.Option(None, help="a21-uart (default) | a21-modbus"),
+    seed: int = typer.Option(0, help="world and trajectory seed"),
+    duration: float = typer.Option(600.0, help="seconds of simulated driving (then it stops)"),
+    truth: str = typer.Option(None, help="write the robot's true trajectory here (TUM, wall-clock stamps)"),
+    config: str = typer.Option(None, help="YAML with `emulator:` and `ultrasonic:` sections"),
+    garbage: float = typer.Option(None, help="chance of random bytes before an answer"),
+    corrupt: float = typer.Option(None, help="chance of a wrong checksum / CRC"),
+    dead: list[int] = typer.Option([], "--dead", help="sensor number (1-based) that never answers; repeatable"),
+    drop_at: float = typer.Option(None, help="unplug every port this many seconds in"),
+    drop_for: float = typer.Option(2.0, help="... for this many seconds"),
+    delay_scale: float = typer.Option(None, help="scale the A21's 15-140 ms answer delays"),
+) -> None:
+    """A virtual DYP-A21 array on pseudo-terminals, answering from a simulated robot in real time."""
+    import threading
+
+    from egst_graph.config import UltrasonicConfig, build, load_yaml
+    from egst_graph.driver import port_links
+    from egst_graph.emulator import EmulatorConfig, SimulatedRobot, VirtualArray, serve
+    from egst_graph.live import stop_on_signals
+    from egst_graph.outputs import write_tum
+
+    try:
+        data, src = (load_yaml(config), config) if config else ({}, "options")
+        overrides = {k: v for k, v in dict(protocol=protocol, garbage_prob=garbage, corrupt_prob=corrupt,
+                                           delay_scale=delay_scale, dead_sensors=tuple(dead) or None).items()
+                     if v is not None}
+        emu = build(EmulatorConfig, {**data.get("emulator", {}), **overrides}, f"{src}[emulator]")
+        sensors = build(UltrasonicConfig, data.get("ultrasonic", {}), f"{src}[ultrasonic]")
+        robot = SimulatedRobot.create(world, seed, duration, sensors)
+        links = port_links(link, emu.protocol, robot.n_sensors)
+        array = VirtualArray(robot, links, emu, seed=seed)
+    except (ValueError, OSError) as err:  # ConfigError, unknown world, a link that cannot be made
+        fail(str(err))
+    if truth:
+        write_tum(truth, *robot.truth())
+    typer.echo(f"virtual {emu.protocol} array, {robot.n_sensors} sensors, world {world} (seed {seed}):")
+    for p in array.links:
+        typer.echo(f"  {p}")
+    with stop_on_signals(threading.Event()) as stop:
+        serve(array, duration, (drop_at, drop_for) if drop_at is not None else None, stop)
+
+
+@app.command()
+def live(
+    out: str = typer.Option(..., help="output folder, refreshed while running (trajectory.tum, map.pgm/yaml, run.json)"),
+    port: list[str] = typer.Option([], "--port", help="serial port or pyserial URL; UART: repeat in sensor order "
+                                   "(one PATH stands for PATH01..PATH12)"),
+    protocol: str = typer.Option(None, help="a21-uart (default) | a21-modbus"),
+    replay: str = typer.Option(None, help="replay this SPEC bag instead of reading sensors"),
+    rate: float = typer.Option(1.0, help="replay speed (1 = real time, 0 = as fast as possible)"),
+    schedule: str = typer.Option(None, help="sequential | grouped"),
+    config: str = typer.Option(None, help="YAML with `driver:`, `live:` and `mapper:` sections"),
+    model: str = typer.Option(None, help="front-end model (default: the shipped one)"),
+    record: str = typer.Option(None, help="also record the echoes as a SPEC bag here"),
+    duration: float = typer.Option(None, help="stop after this many seconds"),
+    backend: str = typer.Option(None, help="none | graph"),
+) -> None:
+    """Live SLAM from an A21 array (or a bag replayed in real time); Ctrl-C finishes cleanly."""
+    import threading
+
+    from backend.mapper import Mapper, MapperConfig
+    from egst_graph.bag import read_bag
+    from egst_graph.config import build
+    from egst_graph.driver import A21Driver
+    from egst_graph.frames import RingGeometry
+    from egst_graph.live import LiveSession, in_thread, live_configs, replay_frames, run, stop_on_signals
+    from frontend.inference import FrontEnd
+
+    if (replay is None) == (not port):
+        fail("give either --port (live sensors) or --replay REC")
+    if rate < 0:
+        fail(f"--rate {rate}: must be >= 0 (0 = as fast as possible)")
+    try:
+        drv_cfg, live_cfg, map_data = live_configs(config, port, protocol, schedule)
+        map_cfg = build(MapperConfig, {**map_data, **({"backend": backend} if backend else {})},
+                        f"{config or 'options'}[mapper]")
+        rec = read_bag(replay)[0] if replay else None
+        frontend = FrontEnd.load(model)
+        ring = rec.ring if rec is not None else RingGeometry.from_config(drv_cfg.ring)
+        frontend.check_geometry(ring, replay or "the driver config")
+    except (ValueError, OSError) as err:  # ConfigError, BagError, GeometryMismatch, ModelFileError, no such file
+        fail(str(err))
+    stop = threading.Event()
+    with stop_on_signals(stop):
+        if rec is not None:
+            frames, errors, driver = replay_frames(rec, rate, stop.is_set), None, None
+        else:
+            driver = A21Driver(drv_cfg)
+            frames, errors = in_thread(driver.frames(stop.is_set), stop), driver.stats.summary
+        meta = {"source": replay or list(drv_cfg.ports), "protocol": None if rec else drv_cfg.protocol,
+                "model": frontend.name,
+                "config": {"driver": drv_cfg.model_dump(), "live": live_cfg.model_dump(), "mapper": map_cfg.model_dump()}}
+        session = LiveSession(frontend, Mapper(ring, map_cfg), out, live_cfg, record, errors, meta)
+        try:
+            summary = run(session, frames, stop, duration)
+        finally:
+            if driver is not None:
+                driver.close()
+    lat = summary["latency_ms"]
+    typer.echo(f"{summary['frames']} frames -> {out}" + (f"; latency median {lat['median']:.1f} ms, "
+                                                          f"p95 {lat['p95']:.1f} ms" if lat else ""))
+
+
+@app.command("map")
+def map_command(
+    rec: str = typer.Argument(..., help="a recording (ROS 2 bag folder, .mcap or .db3)"),
+    out: str = typer.Option(..., "--out", help="output folder: trajectory.tum, map.pgm/yaml/png, egst/, run.json"),
+    config: str = typer.Option(None, "--config", help="back-end YAML (default: the built-in defaults, as configs/map_default.yaml)"),
+    backend: str = typer.Option(None, "--backend", help="none (the paper's plain composition) or graph"),
+    model: str = typer.Option(None, "--model", help="front-end model file (default: the shipped one)"),
+    no_scan_to_map: bool = typer.Option(False, "--no-scan-to-map", help="no scan-to-map factors"),
+    no_echo: bool = typer.Option(False, "--no-echo", help="no raw-echo factors"),
+    no_loops: bool = typer.Option(False, "--no-loops", help="no loop closure"),
+    fixed_cov: bool = typer.Option(False, "--fixed-cov", help="fixed odometry covariance instead of the learned one"),
+) -> None:
+    """Map a recording offline: learned front end, pose graph (batch at the end), occupancy map."""
+    import torch
+
+    from egst_graph.bag import read_bag
+    from egst_graph.pipeline import RunInfo, mapper_config, model_info, run_map
+    from frontend.inference import FrontEnd
+
+    torch.set_num_threads(1)  # SPEC: compute time per frame on one CPU core
+    try:
+        cfg = mapper_config(config, backend, not no_scan_to_map, not no_echo, not no_loops, fixed_cov)
+        recording, truth = read_bag(rec)
+        front = FrontEnd.load(model)
+        front.check_geometry(recording.ring, rec)
+        run = run_map(recording, out, front, cfg, truth=truth, info=RunInfo(rec, model=model_info(front.name)))
+    except (ValueError, OSError) as err:  # ConfigError, BagError, GeometryMismatch, ModelFileError, PipelineError
+        fail(str(err))
+    t = run["timings"]["total"]
+    metrics = " (metrics.json)" if "metrics.json" in run["outputs"] else ""
+    typer.echo(f"wrote {out}{metrics}: {run['frames']} frames, {t['median_ms']:.1f} ms per frame (median), "
+               f"{len(run['events'])} event(s) in run.json")

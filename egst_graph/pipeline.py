@@ -207,7 +207,7 @@ def mapper_config(path: str | Path | None = None, backend: str | None = None, sc
     from egst_graph.config import ConfigError, build, load_yaml
 
     data = load_yaml(path) if path is not None else {}
-    source = str(path) if path is not None else "defaults"
+    source = str(path) if path is not None else "command line"
     for section in ("scan_to_map", "echo", "loops", "odometry"):
         if not isinstance(data.get(section, {}), dict):
             raise ConfigError(f"{source}: {section}: must be a mapping, got {data[section]!r}")
