@@ -43,6 +43,14 @@ def steady_clock() -> Callable[[], float]:
     return lambda: wall0 + (time.monotonic() - mono0)
 
 
+def port_links(ports: list[str], protocol: str, n_sensors: int) -> list[str]:
+    """UART needs a port per sensor: a single ``PATH`` stands for ``PATH01`` .. ``PATHNN``
+    (how ``egst emulate --link PATH`` names them)."""
+    if protocol == "a21-uart" and len(ports) == 1 and n_sensors > 1:
+        return [f"{ports[0]}{k + 1:02d}" for k in range(n_sensors)]
+    return list(ports)
+
+
 class DriverConfig(_Section):
     """The serial side of a real (or virtual) A21 array."""
 

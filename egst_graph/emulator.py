@@ -88,6 +88,7 @@ class SimulatedRobot:
         times, sensors = firing_schedule(cfg, 0.0, 1.0 / cfg.cycle_hz)
         self._slot = dict(zip(sensors.tolist(), times.tolist()))
         self._slot_width = 0.5 / cfg.cycle_hz / len(set(times.tolist()))
+        self.ping(0, t0)  # the first ping compiles the ray caster: now, not while a host waits for an answer
 
     @classmethod
     def create(cls, world: str, seed: int, duration: float, cfg: UltrasonicConfig = UltrasonicConfig(),
@@ -292,13 +293,6 @@ class VirtualArray:
     def _send(self, i: int, t: float, data: bytes) -> None:
         heapq.heappush(self._due, (t, self._seq, i, data))
         self._seq += 1
-
-
-def port_links(links: list[str], protocol: str, n_sensors: int) -> list[str]:
-    """UART needs a port per sensor: one ``PATH`` given becomes ``PATH01`` .. ``PATHNN``."""
-    if protocol == "a21-uart" and len(links) == 1 and n_sensors > 1:
-        return [f"{links[0]}{k + 1:02d}" for k in range(n_sensors)]
-    return list(links)
 
 
 def serve(array: VirtualArray, duration: float | None = None, drop: tuple[float, float] | None = None,

@@ -34,8 +34,8 @@ from typing import Any, Protocol
 import numpy as np
 from pydantic import Field
 
-from egst_graph.config import _Section
-from egst_graph.driver import TimedFrame
+from egst_graph.config import _Section, build, load_yaml
+from egst_graph.driver import DriverConfig, TimedFrame, port_links
 from egst_graph.frames import FrontendStep, RangeStream, Recording, RingGeometry, UltrasonicFrame
 from egst_graph.outputs import StageTimer, write_egst_bag, write_run_json, write_tum
 
@@ -46,6 +46,20 @@ class LiveConfig(_Section):
     latency_window: int = Field(100, ge=1, le=100_000, description="frames in the status line's latency figures")
     egst_bag: bool = Field(False, description="also write the egst/ bag at the end; keeps every frame's "
                            "generated scan in memory (about 12 KB a frame), so off for long runs")
+
+
+def live_configs(path: str | Path | None, ports: list[str] = (), protocol: str | None = None,
+                 schedule: str | None = None) -> tuple[DriverConfig, LiveConfig, dict[str, Any]]:
+    """The ``driver:`` and ``live:`` sections of a YAML file (None: defaults) with the command
+    line's values on top, and its ``mapper:`` section as it stands (the back end validates it).
+    One port in UART mode stands for PATH01..PATHNN, as ``egst emulate --link PATH`` makes them."""
+    data, src = (load_yaml(path), str(path)) if path else ({}, "options")
+    drv = {**data.get("driver", {}), **{k: v for k, v in dict(protocol=protocol, schedule=schedule).items() if v}}
+    if ports:
+        n = build(DriverConfig, drv, f"{src}[driver]").ring.n_sensors
+        drv["ports"] = tuple(port_links(list(ports), drv.get("protocol", "a21-uart"), n))
+    return (build(DriverConfig, drv, f"{src}[driver]"), build(LiveConfig, data.get("live", {}), f"{src}[live]"),
+            data.get("mapper", {}))
 
 
 class FrontEndLike(Protocol):

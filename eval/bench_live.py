@@ -96,8 +96,8 @@ def _emulate(links: list[str], protocol: str, garbage: float, world: str, seed: 
 
 def bench_pty(args) -> None:
     from backend.mapper import Mapper
-    from egst_graph.driver import A21Driver, DriverConfig
-    from egst_graph.emulator import SimulatedRobot, port_links
+    from egst_graph.driver import A21Driver, DriverConfig, port_links
+    from egst_graph.emulator import SimulatedRobot
     from egst_graph.live import LiveSession, in_thread
 
     duration = args.seconds + 60.0

@@ -1,13 +1,21 @@
 """Live SLAM end to end: virtual array on ptys -> pyserial driver -> front end -> mapper -> DIR; and bag replay."""
 
+import json
+import signal
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from typer.testing import CliRunner
+
 from backend.mapper import Mapper
-from egst_graph.bag import read_bag
+from egst_graph.bag import read_bag, write_bag
+from egst_graph.cli import app
 from egst_graph.config import UltrasonicConfig
 from egst_graph.driver import SPEED_OF_SOUND, A21Driver, DriverConfig
 from egst_graph.emulator import EmulatorConfig, SimulatedRobot, VirtualArray
@@ -163,3 +171,70 @@ def test_status_line_reports_rate_latency_and_errors(tmp_path):
     assert "Hz" in line and "latency" in line and "timeouts 3" in line and "dead us_05" in line
     rate = float(line.split("Hz")[0].split()[-1])
     assert 2 * 3.0 * 0.7 < rate < 2 * 3.0 * 1.3  # twice the ring's 3 Hz
+
+
+# --- the commands, as a user runs them ----------------------------------------------------------
+
+HAS_MODEL = (Path(__file__).resolve().parents[1] / "egst_graph" / "models" / "default.safetensors").is_file()
+
+
+def _egst(*args) -> list[str]:
+    return [str(Path(sys.executable).with_name("egst")), *map(str, args)]
+
+
+def _wait_for(paths, proc, timeout=60.0):
+    t0 = time.monotonic()
+    while not all(Path(p).exists() for p in paths):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - t0 < timeout, "the emulator never made its ports"
+        time.sleep(0.1)
+
+
+def test_cli_emulate_serves_until_sigterm_and_cleans_up(tmp_path):
+    bus, truth = tmp_path / "rs485", tmp_path / "truth.tum"
+    proc = subprocess.Popen(_egst("emulate", "paper-room", "--link", bus, "--protocol", "a21-modbus", "--seed", 2,
+                                  "--duration", 30, "--truth", truth, "--delay-scale", 0.3),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for([bus], proc)
+        with A21Driver(DriverConfig(protocol="a21-modbus", ports=(str(bus),))) as drv:
+            frames = [drv.cycle() for _ in range(2)]
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 0, err
+    assert str(bus) in out and not bus.exists()  # the port is gone with the emulator
+    assert all(f is not None and np.isfinite(f.frame.ranges).sum() >= 6 for f in frames)
+    stamps, poses = read_tum(truth)
+    assert stamps[-1] - stamps[0] == pytest.approx(30.0, abs=0.05) and len(poses) > 2000
+
+
+@pytest.mark.skipif(not HAS_MODEL, reason="no shipped front-end model (egst_graph/models/default) yet")
+def test_cli_live_replay_finishes_cleanly_on_sigterm(tmp_path):
+    rec, _ = _recording(20.0)
+    write_bag(tmp_path / "rec", rec)
+    out = tmp_path / "out"
+    proc = subprocess.Popen(_egst("live", "--replay", tmp_path / "rec", "--rate", 1.0, "--out", out),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for([out / "trajectory.tum"], proc)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    stamps, _ = read_tum(out / "trajectory.tum")
+    run = json.loads((out / "run.json").read_text())
+    assert 0 < run["frames"] == len(stamps) < len(rec.frames())  # stopped early, everything mapped so far written
+    assert (out / "map.yaml").is_file() and (out / "map.png").is_file()
+
+
+def test_cli_live_rejects_bad_input_clearly(tmp_path):
+    bad = tmp_path / "live.yaml"
+    bad.write_text("driver:\n  timeout_s: -1\n")
+    cases = [(["--port", "/dev/x", "--replay", "r"], "either --port"),
+             (["--port", "/dev/x", "--config", bad], f"{bad}[driver]: timeout_s"),
+             (["--port", "/dev/x", "--protocol", "a21-modbus", "--port", "/dev/y"], "one bus"),
+             (["--replay", tmp_path / "missing"], "missing")]
+    for args, message in cases:
+        res = CliRunner().invoke(app, ["live", "--out", str(tmp_path / "o"), *map(str, args)])
+        assert res.exit_code == 2 and message in res.output and "Traceback" not in res.output, (args, res.output)
