@@ -123,13 +123,14 @@ class PoseGraph:
     def add_loop(self, i: int, j: int, rel: np.ndarray, cov: np.ndarray, kernel: Kernel = "cauchy",
                  width: float = 1.0) -> None:
         """A loop closure: a between factor, robust by default; the next update iterates more."""
-        self.add_between(i, j, rel, cov, kernel, width)
-        self._loop_pending = True
+        self.add_factor(gtsam.BetweenFactorPose2(key(i), key(j), _pose2(rel), noise_model(cov, kernel, width)), loop=True)
 
-    def add_factor(self, factor: gtsam.NonlinearFactor) -> None:
-        """Any GTSAM factor over keys made with :func:`key` (e.g. a ``CustomFactor``)."""
+    def add_factor(self, factor: gtsam.NonlinearFactor, loop: bool = False) -> None:
+        """Any GTSAM factor over keys made with :func:`key` (e.g. a ``CustomFactor``); ``loop``
+        makes the next iSAM2 update iterate more, as a loop closure needs."""
         self.graph.add(factor)
         self._new_graph.add(factor)
+        self._loop_pending |= loop
 
     # ---- solving -----------------------------------------------------------------------------
     def update(self) -> str | None:

@@ -97,3 +97,47 @@ def test_bad_covariance_is_named():
     g.add_pose(0, np.zeros(3))
     with pytest.raises(ValueError, match="finite 3x3"):
         g.add_prior(0, np.zeros(3), np.full((3, 3), np.nan))
+
+
+def _write_g2o(path, truth, loops, rng):
+    """A small 2-D g2o file: a drifting odometry chain plus a few exact loops."""
+    lines = []
+    noisy = [truth[0]]
+    for k in range(1, len(truth)):
+        rel = se2.between(truth[k - 1], truth[k])
+        noisy.append(se2.compose(noisy[-1], rel + rng.normal(0, [0.02, 0.02, 0.01])))
+        lines.append(("EDGE_SE2", k - 1, k, rel))
+    for i, j in loops:
+        lines.append(("EDGE_SE2", i, j, se2.between(truth[i], truth[j])))
+    info = "100 0 0 100 0 400"  # upper triangle of the information matrix: sigma 0.1 m, 0.05 rad
+    text = [f"VERTEX_SE2 {k} {p[0]} {p[1]} {p[2]}" for k, p in enumerate(noisy)]
+    text += [f"{t} {i} {j} {r[0]} {r[1]} {r[2]} {info}" for t, i, j, r in lines]
+    path.write_text("\n".join(text) + "\n")
+
+
+def test_g2o_batch_and_incremental_agree(tmp_path):
+    from eval.bench_posegraph import read_g2o, solve_batch, solve_incremental
+
+    rng = np.random.default_rng(5)
+    truth = np.concatenate([SQUARE] * 5)
+    _write_g2o(tmp_path / "square.g2o", truth, [(0, 4), (0, 12), (1, 17), (2, 18)], rng)
+    edges, poses = read_g2o(tmp_path / "square.g2o")
+    batch, inc = solve_batch(edges, poses), solve_incremental(edges, poses)
+    assert batch.poses == inc.poses == 20 and batch.edges == 23
+    assert batch.final_error < 0.05 * batch.initial_error
+    assert inc.final_error == pytest.approx(batch.final_error, rel=0.05, abs=0.05)
+    assert len(inc.step_ms) == 20
+
+
+def test_real_g2o_graph():
+    from pathlib import Path
+
+    from eval.bench_posegraph import read_g2o, solve_incremental
+
+    path = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "posegraphs" / "input_MITb_g2o.g2o"
+    if not path.is_file():
+        pytest.skip(f"{path} absent (the shared reference data is not on this machine)")
+    edges, poses = read_g2o(path)
+    s = solve_incremental(edges, poses)
+    assert (s.poses, s.edges) == (808, 827)
+    assert s.final_error < 1e-6 * s.initial_error  # from 3.5e9 down to tens

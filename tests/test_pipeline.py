@@ -122,3 +122,30 @@ def test_mapper_config_switches(tmp_path):
     bad.write_text("scan_to_map:\n  voxel_size: -2\n")
     with pytest.raises(ConfigError, match="voxel_size"):
         mapper_config(bad)
+
+
+def test_cli_map_errors_are_clear(tmp_path):
+    from typer.testing import CliRunner
+
+    from egst_graph.cli import app
+
+    result = CliRunner().invoke(app, ["map", str(tmp_path / "missing"), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 2 and "missing" in result.output and "Traceback" not in result.output
+    result = CliRunner().invoke(app, ["map", str(tmp_path), "--out", str(tmp_path / "out"), "--backend", "lidar"])
+    assert result.exit_code == 2 and "backend" in result.output
+
+
+def test_cli_map_with_the_shipped_model(recording, tmp_path):
+    from typer.testing import CliRunner
+
+    from egst_graph.bag import write_bag
+    from egst_graph.cli import app
+    from frontend.inference import DEFAULT_MODEL
+
+    if not any(DEFAULT_MODEL.parent.glob(DEFAULT_MODEL.name + "*")):
+        pytest.skip(f"no shipped front-end model at {DEFAULT_MODEL} yet")
+    rec, truth = recording
+    write_bag(tmp_path / "rec", rec, truth)
+    result = CliRunner().invoke(app, ["map", str(tmp_path / "rec"), "--out", str(tmp_path / "out"), "--no-loops"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "out" / "metrics.json").exists() and (tmp_path / "out" / "map.yaml").exists()
