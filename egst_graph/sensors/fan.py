@@ -52,41 +52,33 @@ def cast_fans(
     spread, slack, start = (np.array(np.broadcast_to(np.asarray(a, float), (n_fans,))) for a in (spread, slack, start))
     segments = np.asarray(segments, float).reshape(-1, 4)
     keep = _near_segments(centres, float(spread.max(initial=0.0)) + max_range, segments)
-    dx, dy = np.cos(angles).reshape(-1), np.sin(angles).reshape(-1)
     px, py = np.ascontiguousarray(origins[..., 0]).reshape(-1), np.ascontiguousarray(origins[..., 1]).reshape(-1)
-    dist = np.full(n_fans * n_rays, np.inf)
-    seg_of = np.full(n_fans * n_rays, -1, dtype=np.int64)
+    dist, seg_of, cos_inc, dx, dy = _outputs(angles.reshape(-1))
     near = segments[keep]
     _fans_kernel(centres, spread, slack, start, float(step), n_rays, n_rays * step >= _TWO_PI - 1e-9, near,
                  float(max_range), px, py, dx, dy, dist, seg_of)
-    return _hits(dist, seg_of, dx, dy, near, np.flatnonzero(keep), max_range, (n_fans, n_rays))
+    _finish(dist, seg_of, cos_inc, dx, dy, near, np.flatnonzero(keep), float(max_range))
+    shape = (n_fans, n_rays)
+    return Hits(dist.reshape(shape), seg_of.reshape(shape), cos_inc.reshape(shape))
 
 
 def cast_rays(origins: np.ndarray, angles: np.ndarray, segments: np.ndarray, max_range: float) -> Hits:
     """Rays without a common origin (``origins (N, 2)``, ``angles (N,)``): each against every segment
     within reach of their bounding box, in the same compiled arithmetic."""
     origins = np.asarray(origins, float).reshape(-1, 2)
-    angles = np.asarray(angles, float).reshape(-1)
     segments = np.asarray(segments, float).reshape(-1, 4)
     keep = _near_segments(origins, max_range, segments)
-    dx, dy = np.cos(angles), np.sin(angles)
-    dist = np.full(len(angles), np.inf)
-    seg_of = np.full(len(angles), -1, dtype=np.int64)
+    dist, seg_of, cos_inc, dx, dy = _outputs(np.asarray(angles, float).reshape(-1))
     near = segments[keep]
     _rays_kernel(origins[:, 0].copy(), origins[:, 1].copy(), dx, dy, near, dist, seg_of)
-    return _hits(dist, seg_of, dx, dy, near, np.flatnonzero(keep), max_range, (len(angles),))
+    _finish(dist, seg_of, cos_inc, dx, dy, near, np.flatnonzero(keep), float(max_range))
+    return Hits(dist, seg_of, cos_inc)
 
 
-def _hits(dist, seg_of, dx, dy, near, seg_ids, max_range, shape) -> Hits:
-    """Range-limit the kernel's answer, add the incidence of every hit, map back to world segment ids."""
-    seg_of[dist > max_range] = -1
-    dist[dist > max_range] = np.inf
-    hit = np.flatnonzero(seg_of >= 0)
-    e = near[seg_of[hit], 2:] - near[seg_of[hit], :2]
-    cos_inc = np.zeros(len(dx))
-    cos_inc[hit] = np.abs(dx[hit] * e[:, 1] - dy[hit] * e[:, 0]) / np.hypot(e[:, 0], e[:, 1])
-    seg_of[hit] = seg_ids[seg_of[hit]]
-    return Hits(dist.reshape(shape), seg_of.reshape(shape), cos_inc.reshape(shape))
+def _outputs(angles: np.ndarray):
+    """Empty answers (no hit) and the ray directions."""
+    n = len(angles)
+    return np.full(n, np.inf), np.full(n, -1, dtype=np.int64), np.zeros(n), np.cos(angles), np.sin(angles)
 
 
 def _near_segments(centres: np.ndarray, reach: float, segments: np.ndarray) -> np.ndarray:
@@ -113,8 +105,10 @@ def _fans_kernel(centres, spread, slack, start, step, n_rays, circular, segments
         s0, s1 = start[f] - slack[f] - 1e-9, start[f] + (n_rays - 1) * step + slack[f] + 1e-9
         us_x, us_y, ue_x, ue_y = math.cos(s0), math.sin(s0), math.cos(s1), math.sin(s1)
         for s in range(segments.shape[0]):
-            x0, y0 = segments[s, 0] - cx, segments[s, 1] - cy
-            x1, y1 = segments[s, 2] - cx, segments[s, 3] - cy
+            ax, ay = segments[s, 0], segments[s, 1]
+            ex, ey = segments[s, 2] - ax, segments[s, 3] - ay
+            x0, y0 = ax - cx, ay - cy
+            x1, y1 = x0 + ex, y0 + ey
             if wedge and ((us_x * y0 - us_y * x0 < 0.0 and us_x * y1 - us_y * x1 < 0.0)
                           or (ue_x * y0 - ue_y * x0 > 0.0 and ue_x * y1 - ue_y * x1 > 0.0)):
                 continue
@@ -129,56 +123,63 @@ def _fans_kernel(centres, spread, slack, start, step, n_rays, circular, segments
             if spread[f] > 0.0:
                 margin += math.asin(min(1.0, spread[f] / max(near, 1e-12)))
             span = abs(width) + 2.0 * margin
-            if near <= spread[f] or span >= _TWO_PI:  # any direction may hit it
-                for k in range(n_rays):
-                    _hit(base + k, s, px, py, dx, dy, segments, dist, seg_of)
-                continue
             rel = (lo - margin - start[f]) % _TWO_PI
             first = int(math.ceil(rel / step - 1e-9))
             last = int(math.floor((rel + span) / step + 1e-9))
-            if circular:  # a run past the last ray goes on at ray 0
-                for k in range(first, min(last, first + n_rays - 1) + 1):
-                    _hit(base + k % n_rays, s, px, py, dx, dy, segments, dist, seg_of)
-            else:  # a partial fan covers [0, (R - 1) step]; the interval may reach it after wrapping 2 pi
-                for k in range(first, min(last, n_rays - 1) + 1):
-                    _hit(base + k, s, px, py, dx, dy, segments, dist, seg_of)
-                last = int(math.floor((rel + span - _TWO_PI) / step + 1e-9))
-                for k in range(0, min(last, n_rays - 1, first - 1) + 1):
-                    _hit(base + k, s, px, py, dx, dy, segments, dist, seg_of)
+            # Up to two runs of ray indices [lo, hi): the interval, and its part past 2 pi.
+            if near <= spread[f] or span >= _TWO_PI:  # any direction may hit it
+                runs = (0, n_rays, 0, 0)
+            elif circular:
+                first = first % n_rays
+                last = first + min(last - first, n_rays - 1)
+                runs = (first, min(last, n_rays - 1) + 1, 0, max(last - n_rays + 1, 0))
+            else:  # a partial fan covers [0, (R - 1) step]
+                wrapped = int(math.floor((rel + span - _TWO_PI) / step + 1e-9))
+                runs = (first, min(last, n_rays - 1) + 1, 0, max(min(wrapped, n_rays - 1, first - 1) + 1, 0))
+            for run in range(2):
+                for r in range(base + runs[2 * run], base + runs[2 * run + 1]):
+                    t = _ray_segment(px[r], py[r], dx[r], dy[r], ax, ay, ex, ey)
+                    if t < dist[r]:
+                        dist[r] = t
+                        seg_of[r] = s
 
 
 @njit(cache=True, nogil=True)
 def _rays_kernel(px, py, dx, dy, segments, dist, seg_of):
-    ax, ay = segments[:, 0].copy(), segments[:, 1].copy()
-    ex, ey = segments[:, 2] - ax, segments[:, 3] - ay
-    for r in range(px.shape[0]):
-        for s in range(segments.shape[0]):
-            denom = dx[r] * ey[s] - dy[r] * ex[s]
-            qx, qy = ax[s] - px[r], ay[s] - py[r]
-            t = (qx * ey[s] - qy * ex[s]) / denom if denom != 0.0 else -1.0
-            if t > 1e-9 and t < dist[r]:
-                u = (qx * dy[r] - qy * dx[r]) / denom
-                if 0.0 <= u <= 1.0:
-                    dist[r] = t
-                    seg_of[r] = s
+    """Every ray against every segment."""
+    for s in range(segments.shape[0]):
+        ax, ay = segments[s, 0], segments[s, 1]
+        ex, ey = segments[s, 2] - ax, segments[s, 3] - ay
+        for r in range(px.shape[0]):
+            t = _ray_segment(px[r], py[r], dx[r], dy[r], ax, ay, ex, ey)
+            if t < dist[r]:
+                dist[r] = t
+                seg_of[r] = s
+
+
+@njit(cache=True, nogil=True)
+def _finish(dist, seg_of, cos_inc, dx, dy, segments, seg_ids, max_range):
+    """Range-limit the answer, add every hit's incidence cosine, map to the world's segment ids."""
+    for r in range(dist.shape[0]):
+        s = seg_of[r]
+        if dist[r] > max_range:
+            dist[r], seg_of[r] = np.inf, -1
+        elif s >= 0:
+            ex, ey = segments[s, 2] - segments[s, 0], segments[s, 3] - segments[s, 1]
+            cos_inc[r] = abs(dx[r] * ey - dy[r] * ex) / math.hypot(ex, ey)
+            seg_of[r] = seg_ids[s]
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _hit(r, s, px, py, dx, dy, segments, dist, seg_of):
-    """Ray ``r`` against segment ``s``: keep it in ``dist`` / ``seg_of`` if it is the nearest so far."""
-    ax, ay = segments[s, 0], segments[s, 1]
-    ex, ey = segments[s, 2] - ax, segments[s, 3] - ay
-    denom = dx[r] * ey - dy[r] * ex
+def _ray_segment(px, py, dx, dy, ax, ay, ex, ey):
+    """Distance along the ray ``p + t d`` to the segment ``a + u e`` (``inf`` if it misses), as ``raycast.cast``."""
+    denom = dx * ey - dy * ex
     if denom == 0.0:
-        return
-    qx, qy = ax - px[r], ay - py[r]
+        return np.inf
+    qx, qy = ax - px, ay - py
     t = (qx * ey - qy * ex) / denom
-    if t <= 1e-9 or t >= dist[r]:
-        return
-    u = (qx * dy[r] - qy * dx[r]) / denom
-    if 0.0 <= u <= 1.0:
-        dist[r] = t
-        seg_of[r] = s
+    u = (qx * dy - qy * dx) / denom
+    return t if t > 1e-9 and 0.0 <= u <= 1.0 else np.inf
 
 
 @njit(cache=True, nogil=True, inline="always")

@@ -88,8 +88,9 @@ def _measure(world: World, laser: np.ndarray, knots: np.ndarray, increment: floa
     hits = cast_fans(laser[..., :2], angles, nominal_yaw - np.pi, increment, world.segments, cfg.max_range,
                      centres, spread, slack)
     origins, angles = laser[..., :2].reshape(-1, 2), angles.reshape(-1)
-    dist, seg, cos_inc = (a.reshape(-1).copy() for a in (hits.distance, hits.segment, hits.cos_incidence))
-    _through_glass(world, origins, angles, dist, seg, cos_inc, cfg.max_range)
+    dist, seg, cos_inc = (a.reshape(-1) for a in (hits.distance, hits.segment, hits.cos_incidence))
+    if _TRANSPARENT[world.materials].any():
+        _through_glass(world, origins, angles, dist, seg, cos_inc, cfg.max_range)
 
     mat = world.materials[np.maximum(seg, 0)]
     fade = np.clip(cos_inc / np.cos(np.radians(_GRAZING_DEG)), 0.0, 1.0)
