@@ -192,31 +192,35 @@ def live(
     replay: str = typer.Option(None, help="replay this SPEC bag instead of reading sensors"),
     rate: float = typer.Option(1.0, help="replay speed (1 = real time, 0 = as fast as possible)"),
     schedule: str = typer.Option(None, help="sequential | grouped"),
-    config: str = typer.Option(None, help="YAML with `driver:`, `live:` and `mapper:` sections"),
+    config: str = typer.Option(None, help="YAML with `driver:` (ports, addresses, timeouts...) and `live:` sections"),
+    map_config: str = typer.Option(None, help="back-end YAML, as for `egst map --config` (configs/map_default.yaml)"),
+    backend: str = typer.Option(None, help="none (the paper's plain composition) | graph"),
     model: str = typer.Option(None, help="front-end model (default: the shipped one)"),
     record: str = typer.Option(None, help="also record the echoes as a SPEC bag here"),
     duration: float = typer.Option(None, help="stop after this many seconds"),
-    backend: str = typer.Option(None, help="none | graph"),
 ) -> None:
     """Live SLAM from an A21 array (or a bag replayed in real time); Ctrl-C finishes cleanly."""
     import threading
 
-    from backend.mapper import Mapper, MapperConfig
+    import torch
+
+    from backend.mapper import Mapper
     from egst_graph.bag import read_bag
-    from egst_graph.config import build
     from egst_graph.driver import A21Driver
     from egst_graph.frames import RingGeometry
     from egst_graph.live import LiveSession, in_thread, live_configs, replay_frames, run, stop_on_signals
+    from egst_graph.pipeline import mapper_config, model_info
     from frontend.inference import FrontEnd
+
+    torch.set_num_threads(1)  # one core for the maths; the driver's thread must never wait for a CPU
 
     if (replay is None) == (not port):
         fail("give either --port (live sensors) or --replay REC")
     if rate < 0:
         fail(f"--rate {rate}: must be >= 0 (0 = as fast as possible)")
     try:
-        drv_cfg, live_cfg, map_data = live_configs(config, port, protocol, schedule)
-        map_cfg = build(MapperConfig, {**map_data, **({"backend": backend} if backend else {})},
-                        f"{config or 'options'}[mapper]")
+        drv_cfg, live_cfg = live_configs(config, port, protocol, schedule)
+        map_cfg = mapper_config(map_config, backend)
         rec = read_bag(replay)[0] if replay else None
         frontend = FrontEnd.load(model)
         ring = rec.ring if rec is not None else RingGeometry.from_config(drv_cfg.ring)
@@ -231,8 +235,9 @@ def live(
             driver = A21Driver(drv_cfg)
             frames, errors = in_thread(driver.frames(stop.is_set), stop), driver.stats.summary
         meta = {"source": replay or list(drv_cfg.ports), "protocol": None if rec else drv_cfg.protocol,
-                "model": frontend.name,
-                "config": {"driver": drv_cfg.model_dump(), "live": live_cfg.model_dump(), "mapper": map_cfg.model_dump()}}
+                "model": model_info(frontend.name), "config": {"driver": drv_cfg.model_dump(mode="json"),
+                                                               "live": live_cfg.model_dump(mode="json"),
+                                                               "mapper": map_cfg.model_dump(mode="json")}}
         session = LiveSession(frontend, Mapper(ring, map_cfg), out, live_cfg, record, errors, meta)
         try:
             summary = run(session, frames, stop, duration)

@@ -49,17 +49,16 @@ class LiveConfig(_Section):
 
 
 def live_configs(path: str | Path | None, ports: list[str] = (), protocol: str | None = None,
-                 schedule: str | None = None) -> tuple[DriverConfig, LiveConfig, dict[str, Any]]:
+                 schedule: str | None = None) -> tuple[DriverConfig, LiveConfig]:
     """The ``driver:`` and ``live:`` sections of a YAML file (None: defaults) with the command
-    line's values on top, and its ``mapper:`` section as it stands (the back end validates it).
-    One port in UART mode stands for PATH01..PATHNN, as ``egst emulate --link PATH`` makes them."""
+    line's values on top. One port in UART mode stands for PATH01..PATHNN, as
+    ``egst emulate --link PATH`` makes them."""
     data, src = (load_yaml(path), str(path)) if path else ({}, "options")
     drv = {**data.get("driver", {}), **{k: v for k, v in dict(protocol=protocol, schedule=schedule).items() if v}}
     if ports:
         n = build(DriverConfig, drv, f"{src}[driver]").ring.n_sensors
         drv["ports"] = tuple(port_links(list(ports), drv.get("protocol", "a21-uart"), n))
-    return (build(DriverConfig, drv, f"{src}[driver]"), build(LiveConfig, data.get("live", {}), f"{src}[live]"),
-            data.get("mapper", {}))
+    return build(DriverConfig, drv, f"{src}[driver]"), build(LiveConfig, data.get("live", {}), f"{src}[live]")
 
 
 class FrontEndLike(Protocol):
