@@ -22,7 +22,7 @@ import numpy as np
 from egst_graph.config import RingConfig, UltrasonicConfig
 from egst_graph.frames import PoseStream, assemble_frames
 from egst_graph.sensors.ultrasonic import simulate_ultrasonic
-from egst_graph.world import World, material_id, polygon_segments
+from egst_graph.world import World, circle_segments, material_id, polygon_segments
 
 UCI_SENSORS = 24
 UCI_NO_ECHO = 5.0  # the data set's "no echo" reading (its README)
@@ -44,15 +44,19 @@ def load_uci(path: Path) -> np.ndarray:
 
 
 def office(width: float, height: float) -> World:
-    """A plain office: plaster walls, a wooden door and cupboard along them, desks and a cabinet inside."""
+    """A plain office: plaster walls, a wooden door and cupboard along them; a desk, chair, cabinet,
+    pillar, round table and waste bin inside, clear of the wall-following lane."""
     walls = polygon_segments(np.array([[0, 0], [width, 0], [width, height], [0, height]], float))
     door = np.array([[1.5, height, 2.4, height]])  # a wooden door in the top wall
     cupboard = polygon_segments(np.array([[width - 0.3, 1.8], [width, 1.8], [width, 3.0], [width - 0.3, 3.0]]))
     desk = polygon_segments(np.array([[2.0, 1.9], [3.6, 1.9], [3.6, 2.7], [2.0, 2.7]]))
     cabinet = polygon_segments(np.array([[3.9, 2.2], [4.5, 2.2], [4.5, 3.0], [3.9, 3.0]]))
     pillar = polygon_segments(np.array([[1.5, 3.0], [1.8, 3.0], [1.8, 3.3], [1.5, 3.3]]))
+    chair = polygon_segments(np.array([[2.4, 1.4], [2.85, 1.4], [2.85, 1.85], [2.4, 1.85]]))
+    table = circle_segments((4.6, 3.7), 0.35, 16)
+    bin_ = circle_segments((1.7, 1.7), 0.2, 12)
     parts = [(walls, "plaster"), (door, "wood"), (cupboard, "wood"), (desk, "wood"), (cabinet, "metal"),
-             (pillar, "plaster")]
+             (pillar, "plaster"), (chair, "foam_brick"), (table, "wood"), (bin_, "metal")]
     segs = np.concatenate([p for p, _ in parts])
     mats = np.concatenate([np.full(len(p), material_id(m)) for p, m in parts])
     return World("office", segs, mats)
@@ -113,7 +117,8 @@ def simulate(args: argparse.Namespace) -> np.ndarray:
     width, height = args.room
     world = office(width, height)
     truth = wall_following(width, height, args.wall_distance, args.speed, args.duration, rng)
-    cfg = UltrasonicConfig(ring=RingConfig(radius=args.ring_radius, min_range=args.min_range), cycle_hz=args.cycle_hz)
+    ring = RingConfig(radius=args.ring_radius, min_range=args.min_range, fov_deg=args.fov)
+    cfg = UltrasonicConfig(ring=ring, cycle_hz=args.cycle_hz)
     stream = simulate_ultrasonic(world, truth, cfg, 0.0, args.duration, rng)
     return np.stack([f.ranges for f in assemble_frames(stream, cfg.ring.n_sensors)])
 
@@ -132,6 +137,7 @@ def main() -> None:
     parser.add_argument("--speed", type=float, default=0.1, help="m/s (the real front sensor moves ~1 cm per reading)")
     parser.add_argument("--ring-radius", type=float, default=0.27, help="SCITOS G5 sonar ring, m")
     parser.add_argument("--min-range", type=float, default=0.2, help="the real sonars read down to ~0.3 m")
+    parser.add_argument("--fov", type=float, default=RingConfig().fov_deg, help="cone angle, deg (ours: DYP-A21)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
 

@@ -30,6 +30,7 @@ import numpy as np
 from egst_graph import se2
 from egst_graph.config import UltrasonicConfig
 from egst_graph.frames import PoseStream, RangeStream
+from egst_graph.raycast import Hits
 from egst_graph.sensors.fan import cast_fans, cast_rays
 from egst_graph.world import MATERIALS, World
 
@@ -105,9 +106,8 @@ def simulate_ultrasonic(world: World, truth: PoseStream, cfg: UltrasonicConfig, 
     if cfg.schedule == "grouped" and cfg.crosstalk_prob > 0:
         dist = _crosstalk(fire, poses, dist, bearing, cfg.crosstalk_prob, rng)
 
-    heard = np.isfinite(dist)
     r = dist * (c_assumed / c_true)
-    r = r + rng.normal(size=len(r)) * (cfg.range_noise_const + cfg.range_noise_frac * np.where(heard, r, 0.0))
+    r = r + rng.normal(size=len(r)) * (cfg.range_noise_const + cfg.range_noise_frac * np.where(np.isfinite(r), r, 0.0))
     if cfg.resolution > 0:
         r = np.round(r / cfg.resolution) * cfg.resolution
     r = np.where(r > ring.max_range, np.inf, r)
@@ -117,7 +117,7 @@ def simulate_ultrasonic(world: World, truth: PoseStream, cfg: UltrasonicConfig, 
     r = np.where((u >= cfg.dropout_prob) & (u < cfg.dropout_prob + cfg.invalid_prob), np.nan, r)
     # Stamp = echo arrival; a sensor that hears nothing reports when its listening window closes.
     listen = 2.0 * ring.max_range / c_assumed
-    stamps = fire + np.where(heard, 2.0 * dist / c_true, listen)
+    stamps = fire + np.where(np.isfinite(dist) & ~np.isposinf(r), 2.0 * dist / c_true, listen)
     order = np.argsort(stamps, kind="stable")
     return RangeStream(stamps[order], sensor[order], r[order])
 
@@ -147,7 +147,7 @@ def _first_echo(world: World, poses: np.ndarray, cfg: UltrasonicConfig, horizon:
     return np.where(earlier, corner, dist), np.where(earlier, corner_bearing, bearing)
 
 
-def _corner_echoes(world: World, poses: np.ndarray, angles: np.ndarray, hits, direct: np.ndarray, gain: np.ndarray,
+def _corner_echoes(world: World, poses: np.ndarray, angles: np.ndarray, hits: Hits, direct: np.ndarray, gain: np.ndarray,
                    half: float, edge_gain: float, threshold: np.ndarray, horizon: float) -> tuple[np.ndarray, np.ndarray]:
     """Echoes that bounce twice, mirror-like, and come back: a concave corner is a retro-reflector.
 
