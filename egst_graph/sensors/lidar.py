@@ -24,8 +24,7 @@ import numpy as np
 from egst_graph import se2
 from egst_graph.config import LidarConfig
 from egst_graph.frames import LaserScans, PoseStream
-from egst_graph.raycast import cast
-from egst_graph.sensors.fan import cast_fans
+from egst_graph.sensors.fan import cast_fans, cast_rays
 from egst_graph.sensors.mocap import sample_times
 from egst_graph.world import MATERIALS, Smoke, World, points_in_polygon
 
@@ -118,7 +117,7 @@ def _through_glass(world: World, origins: np.ndarray, angles: np.ndarray, dist: 
             return
         d = np.stack([np.cos(angles[passes]), np.sin(angles[passes])], axis=1)
         step = dist[passes] + 1e-6
-        nxt = cast(origins[passes] + step[:, None] * d, angles[passes], world.segments, max_range)
+        nxt = cast_rays(origins[passes] + step[:, None] * d, angles[passes], world.segments, max_range)
         total = step + nxt.distance
         dist[passes] = np.where(total <= max_range, total, np.inf)
         seg[passes] = np.where(total <= max_range, nxt.segment, -1)
