@@ -173,32 +173,33 @@ def bench_replay(args) -> None:
         child.join()
         if child.exitcode != 0:
             raise SystemExit(f"writing the {args.hours} h bag failed (exit {child.exitcode})")
-        print(f"wrote {args.hours} h bag {bag} in {time.perf_counter() - t:.0f} s")
+        print(f"wrote {args.hours} h bag {bag} in {time.perf_counter() - t:.0f} s", flush=True)
     rss0 = rss_mb()
     rec, _ = read_bag(bag)
     truth = np.load(bag / "bench_truth.npz")
     traj = PoseStream(truth["stamps"], truth["poses"])
     frames = rec.frames()
-    print(f"read {len(rec.ultrasonic.stamps)} echoes, {len(frames)} frames; RSS {rss0:.0f} -> {rss_mb():.0f} MiB")
+    print(f"read {len(rec.ultrasonic.stamps)} echoes, {len(frames)} frames; RSS {rss0:.0f} -> {rss_mb():.0f} MiB",
+          flush=True)
     session = LiveSession(front_end(args, make_world(args.world, args.seed), traj.at), Mapper(GEOMETRY),
                           Path(tempfile.mkdtemp(prefix="bench-live-out-")))
     marks = set(np.linspace(0, len(frames) - 1, 11).astype(int).tolist())
-    samples = []
-    t0 = time.perf_counter()
+    print("   frame   bag time   wall s   RSS MiB   latency median / p95 since the last line (ms)", flush=True)
+    t0, last = time.perf_counter(), 0
     for p in session.poses(replay_frames(rec, rate=0.0)):
-        if p.index in marks:
-            samples.append((p.index, p.stamp - frames[0].stamp, time.perf_counter() - t0, rss_mb()))
+        if p.index in marks:  # printed as it goes: a long run can be watched (and cut short)
+            w = np.array(session.latency_ms)[last:p.index + 1]
+            last = p.index + 1
+            print(f"  {p.index:6d}  {(p.stamp - frames[0].stamp) / 60:7.1f} min  {time.perf_counter() - t0:7.0f}  "
+                  f"{rss_mb():8.0f}   {np.median(w):6.1f} / {np.percentile(w, 95):6.1f}", flush=True)
     lat = np.array(session.latency_ms)
-    print(f"replay: {len(lat)} frames ({samples[-1][1] / 3600:.2f} h of recording) in {samples[-1][2]:.0f} s, "
-          f"front end {'oracle' if args.oracle else 'learned'}")
-    print("   frame   bag time   wall s   RSS MiB   latency median / p95 of the tenth before (ms)")
-    tenths = windows(lat, 10)
-    for i, (idx, tb, tw, rss) in enumerate(samples):
-        w = tenths[i - 1] if i > 0 else lat[:1]
-        print(f"  {idx:6d}  {tb / 60:7.1f} min  {tw:7.0f}  {rss:8.0f}   {np.median(w):6.1f} / {np.percentile(w, 95):6.1f}")
+    print(f"replay: {len(lat)} frames ({(frames[-1].stamp - frames[0].stamp) / 3600:.2f} h of recording) in "
+          f"{time.perf_counter() - t0:.0f} s, front end {'oracle' if args.oracle else 'learned'}")
+    print(f"  latency (processing, frames released as fast as mapped): median {np.median(lat):.1f} ms, "
+          f"p95 {np.percentile(lat, 95):.1f} ms, max {lat.max():.1f} ms")
     for name, s in session.timer.summary().items():
         print(f"  stage {name}: median {s['median_ms']:.1f} ms, p95 {s['p95_ms']:.1f} ms, max {s['max_ms']:.1f} ms")
-    print(f"  peak RSS {peak_rss_mb():.0f} MiB (process), RSS after reading the bag {samples[0][3]:.0f} MiB")
+    print(f"  peak RSS {peak_rss_mb():.0f} MiB (process)")
 
 
 def main() -> None:
