@@ -84,6 +84,13 @@ def test_too_close_reads_minus_inf_and_empty_space_plus_inf():
     assert np.all(np.isposinf(ping(world(wall_at_x(5.5)), cfg).ranges))  # beyond max_range
 
 
+def test_dropouts_read_no_echo_and_garbled_readings_nan():
+    cfg = one_sensor(**{**QUIET, "dropout_prob": 0.3, "invalid_prob": 0.2})
+    r = ping(world(wall_at_x(2.0)), cfg, seconds=200.0).ranges
+    assert abs(np.isposinf(r).mean() - 0.3) < 0.05 and abs(np.isnan(r).mean() - 0.2) < 0.05
+    assert np.allclose(r[np.isfinite(r)], 2.0)
+
+
 def test_nearest_object_in_cone_wins_even_off_axis():
     pole = circle_segments((1.5 * np.cos(np.radians(20)), 1.5 * np.sin(np.radians(20))), 0.1, 48)
     r = ping(world(wall_at_x(4.0), (pole, "wood")), one_sensor(**QUIET)).ranges
