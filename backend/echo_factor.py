@@ -70,12 +70,9 @@ class EchoModel:
         """Nearest answering point of each sensor among its own candidates ``pts (N, C, 2)``:
         the distance (+inf if none) and its candidate index (-1)."""
         g = self.geometry
-        mounts = se2.compose(pose, mounts)  # (N, 3) sensor poses in the world
-        v = pts - mounts[:, None, :2]
-        dist = np.linalg.norm(v, axis=-1)
-        bearing = se2.wrap(np.arctan2(v[..., 1], v[..., 0]) - mounts[:, None, 2])
+        v, dist, along = self._rays(pose, mounts, pts)
         facing = np.abs(np.sum(v * nrm, axis=-1)) >= self.cos_incidence * dist
-        ok = (np.abs(bearing) <= 0.5 * g.fov) & facing & (dist >= g.min_range) & (dist <= g.max_range)
+        ok = (along >= np.cos(0.5 * g.fov) * dist) & facing & (dist >= g.min_range) & (dist <= g.max_range)
         masked = np.where(ok, dist, np.inf)
         if masked.shape[1] == 0:
             return np.full(g.n_sensors, np.inf), np.full(g.n_sensors, -1)
@@ -83,17 +80,25 @@ class EchoModel:
         h = masked[np.arange(g.n_sensors), best]
         return h, np.where(np.isfinite(h), best, -1)
 
+    @staticmethod
+    def _rays(pose: np.ndarray, mounts: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """From each sensor (N) to its points ``(N or 1, C, 2)``: the vectors, their lengths and
+        their components along the sensor's axis (a point is in a cone of half-angle a when
+        ``along >= cos(a) * dist``: no arctan needed)."""
+        m = se2.compose(pose, mounts)  # (N, 3) sensor poses in the world
+        v = pts - m[:, None, :2]
+        dist = np.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2)
+        along = v[..., 0] * np.cos(m[:, None, 2]) + v[..., 1] * np.sin(m[:, None, 2])
+        return v, dist, along
+
     def _candidates(self, pose: np.ndarray, mounts: np.ndarray, points: np.ndarray,
                     normals: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """Per-sensor candidates ``(N, C, 2)`` and their normals: the ``candidates`` nearest points
         inside a cone ``margin`` wider (rad and m) than the true one at ``pose``. Gauss-Newton
         steps then scan only these, and normals are needed only for them. Padding never answers."""
         g, margin = self.geometry, self.margin
-        mounts = se2.compose(pose, mounts)
-        v = points[None] - mounts[:, None, :2]
-        dist = np.linalg.norm(v, axis=-1)
-        bearing = se2.wrap(np.arctan2(v[..., 1], v[..., 0]) - mounts[:, None, 2])
-        loose = ((np.abs(bearing) <= 0.5 * g.fov + margin) & (dist >= g.min_range - margin)
+        _, dist, along = self._rays(pose, mounts, points[None])
+        loose = ((along >= np.cos(min(0.5 * g.fov + margin, np.pi)) * dist) & (dist >= g.min_range - margin)
                  & (dist <= g.max_range + margin))
         dist = np.where(loose, dist, np.inf)
         c = min(self.candidates, len(points))

@@ -81,6 +81,7 @@ class LoopCloser:
         self._keys: list[np.ndarray] = []  # ring occupancy, rotation invariant
         self._descriptors: list[np.ndarray] = []
         self._submaps: list[np.ndarray] = []
+        self._positions: list[np.ndarray] = []  # keyframe estimates, for the search radius
 
     def __len__(self) -> int:
         return len(self._index)
@@ -90,34 +91,40 @@ class LoopCloser:
         _, first = np.unique(np.floor(points / self.voxel_size).astype(np.int64), axis=0, return_index=True)
         return points[np.sort(first)]
 
-    def add(self, index: int, submap: np.ndarray) -> None:
-        """Remember keyframe ``index`` by its submap points (in its own frame)."""
+    def add(self, index: int, submap: np.ndarray, pose: np.ndarray) -> None:
+        """Remember keyframe ``index`` by its submap points (in its own frame) and its pose."""
         submap = self._thin(submap)
         d = polar_descriptor(submap, self.rings, self.sectors, self.max_range)
         self._index.append(index)
         self._descriptors.append(d)
         self._keys.append(d.mean(1))
         self._submaps.append(submap.astype(np.float32))
+        self._positions.append(np.asarray(pose[:2], float))
 
-    def detect(self, index: int, submap: np.ndarray, poses: dict[int, np.ndarray] | np.ndarray) -> Loop | None:
+    def refresh(self, poses) -> None:
+        """Move the keyframes to their current estimates ``poses[i]`` (after the graph changed)."""
+        self._positions = [np.asarray(poses[i][:2], float) for i in self._index]
+
+    def detect(self, index: int, submap: np.ndarray, poses) -> Loop | None:
         """The best verified loop from keyframe ``index`` to an older one, or None.
 
-        ``poses[i]`` is the current estimate of pose i (for the search radius and the guess).
+        ``poses[i]`` is the current estimate of pose i; it is read for ``index`` and for the few
+        candidates that get verified (the search radius uses the keyframes' stored positions).
         """
         submap = self._thin(submap)
-        old = [n for n, i in enumerate(self._index) if i <= index - self.min_separation]
-        if not old or len(submap) < self.matcher.min_points:
+        if not self._index or len(submap) < self.matcher.min_points:
             return None
         here = poses[index]
+        ok = np.asarray(self._index) <= index - self.min_separation
         if self.search_radius is not None:
-            old = [n for n in old if np.hypot(*(poses[self._index[n]][:2] - here[:2])) <= self.search_radius]
-            if not old:
-                return None
+            ok &= np.linalg.norm(np.asarray(self._positions) - here[:2], axis=1) <= self.search_radius
+        old = np.flatnonzero(ok)
+        if len(old) == 0:
+            return None
         desc = polar_descriptor(submap, self.rings, self.sectors, self.max_range)
-        key = desc.mean(1)
-        order = np.argsort([np.abs(self._keys[n] - key).sum() for n in old])[: self.candidates]
+        ring_gap = np.abs(np.asarray(self._keys)[old] - desc.mean(1)).sum(1)
         best: Loop | None = None
-        for n in (old[o] for o in order):
+        for n in old[np.argsort(ring_gap)[: self.candidates]]:
             dist, shift = descriptor_distance(desc, self._descriptors[n])
             if dist > self.max_descriptor_distance:
                 continue
@@ -127,23 +134,21 @@ class LoopCloser:
         return best
 
     def _verify(self, n: int, index: int, submap: np.ndarray, poses, dist: float, shift: int) -> Loop | None:
-        """Register the current submap on the old one from the estimate's guess and the
-        descriptor's yaw guess; keep the better fit if it passes the thresholds."""
+        """Register the current submap on the old one, from the estimate's guess, then (if that
+        fails) from the descriptor's yaw; the first fit that passes every threshold is the loop."""
         i = self._index[n]
         target = LocalMap(voxel_size=self.voxel_size, radius=2 * self.max_range + 1.0)
         target.add(np.zeros(3), self._submaps[n].astype(float))
         from_estimate = se2.between(poses[i], poses[index])
         # roll(b, s) matches a: b's sector k sits at a's sector k + s, so a is rotated by -s sectors from b
         yaw = -shift * 2 * np.pi / self.sectors
-        guesses = [from_estimate, np.array([from_estimate[0], from_estimate[1], se2.wrap(yaw)])]
         weights = np.ones(len(submap))
-        fits = [m for m in (self.matcher.register(submap, weights, target, g) for g in guesses) if m is not None]
-        fits = [m for m in fits if m.inlier_fraction >= self.min_inlier_fraction and m.rms <= self.max_rms
-                and self._coverage(m.pose, submap, self._submaps[n]) >= self.min_coverage]
-        if not fits:
-            return None
-        m = min(fits, key=lambda f: f.rms)
-        return Loop(i, index, m.pose, m.cov, dist, m)
+        for guess in (from_estimate, np.array([from_estimate[0], from_estimate[1], se2.wrap(yaw)])):
+            m = self.matcher.register(submap, weights, target, guess)
+            if (m is not None and m.inlier_fraction >= self.min_inlier_fraction and m.rms <= self.max_rms
+                    and self._coverage(m.pose, submap, self._submaps[n]) >= self.min_coverage):
+                return Loop(i, index, m.pose, m.cov, dist, m)
+        return None
 
     def _coverage(self, rel: np.ndarray, submap: np.ndarray, old: np.ndarray) -> float:
         """Fraction of the old submap's points, within range of the new pose, that the new submap

@@ -87,6 +87,7 @@ class LoopConfig(_Section):
     kernel_width: float = Field(1.0, gt=0.0, le=100.0, description="Cauchy threshold, sigmas")
     cov_scale: float = Field(4.0, gt=0.0, le=1e4)
     rebuild_frames: int = Field(30, ge=1, description="recent frames re-inserted into the local map after a loop")
+    cooldown: int = Field(30, ge=0, description="frames after an accepted loop before looking for the next")
 
 
 class GridConfig(_Section):
@@ -183,6 +184,7 @@ class Mapper:
         self.odom_covs: list[np.ndarray] = []
         self._scans: list[tuple[np.ndarray, np.ndarray]] = []  # (ranges, confidence) float32 per frame
         self._points: list[np.ndarray] = []  # registration points per frame, base_link
+        self._last_loop = -(10 ** 9)  # frame of the last accepted loop
         self._chi2_s2m = chi2.ppf(c.scan_to_map.gate, 3)
         self._chi2_echo = chi2.ppf(c.echo.gate, 3)
 
@@ -327,8 +329,9 @@ class Mapper:
         world = self.local_map.points()
         near = world[np.linalg.norm(world - pose[:2], axis=1) <= self.geometry.max_range]
         submap = se2.transform_points(se2.inverse(pose), near)
-        loop = self.loops.detect(k, submap, _PoseLookup(self.graph)) if len(self.loops) else None
-        self.loops.add(k, submap)
+        quiet = k - self._last_loop >= self.cfg.loops.cooldown
+        loop = self.loops.detect(k, submap, _PoseLookup(self.graph)) if quiet else None
+        self.loops.add(k, submap, pose)
         if loop is not None:
             self.add_loop(loop.i, loop.j, loop.rel, loop.cov, events,
                           f"descriptor {loop.descriptor_distance:.2f}, inliers {loop.match.inlier_fraction:.0%}, "
@@ -351,7 +354,9 @@ class Mapper:
             return False
         self.counters.loops_added += 1
         events.append(f"loop closed {i}->{j}{' (' + why + ')' if why else ''}")
+        self._last_loop = j
         self._rebuild_local_map(len(self.stamps) - 1)
+        self.loops.refresh(_PoseLookup(self.graph))
         return True
 
     def _rebuild_local_map(self, k: int) -> None:

@@ -118,7 +118,7 @@ class LocalMap:
 class ScanMatcher:
     """kiss-icp alignment followed by a weighted point-to-line polish with covariance."""
 
-    def __init__(self, max_correspondence: float = 0.5, kernel: float = 0.2, polish_iterations: int = 2,
+    def __init__(self, max_correspondence: float = 0.5, kernel: float = 0.2, polish_iterations: int = 1,
                  min_points: int = 20, min_sigma: float = 0.02, max_iterations: int = 10) -> None:
         self.max_correspondence = max_correspondence
         self.kernel = kernel

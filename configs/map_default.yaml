@@ -48,6 +48,7 @@ loops:                    # place recognition (polar descriptor) + registration,
   kernel_width: 1.0       # Cauchy, sigmas
   cov_scale: 4.0
   rebuild_frames: 30      # recent frames re-inserted into the local map after a loop
+  cooldown: 30            # frames after an accepted loop before looking for the next
 
 grid:                     # the occupancy map (SPEC section 3)
   resolution: 0.05        # m per cell

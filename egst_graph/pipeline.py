@@ -117,8 +117,9 @@ class MappingRun:
             if self.steps:
                 self._write(final=False)
             raise
-        with self.timer.stage("finish"):
+        with self.timer.stage("finish"):  # batch optimisation and the map rebuilt at its poses
             self.mapper.finish()
+            self.mapper.occupancy()
         return self._write(final=True)
 
     def _write(self, final: bool) -> dict[str, Any]:

@@ -36,7 +36,7 @@ def test_descriptor_shift_gives_the_yaw():
 def test_detects_a_revisit_and_measures_it():
     closer = LoopCloser(ScanMatcher(kernel=0.05), min_separation=50)
     first, later = np.array([1.5, 1.5, 0.2]), np.array([1.7, 1.4, 1.1])
-    closer.add(0, _submap(first, L_ROOM))
+    closer.add(0, _submap(first, L_ROOM), first)
     drift = np.array([0.3, -0.25, 0.15])  # the estimate of the later pose has drifted
     poses = {0: first, 100: se2.compose(later, drift)}
     loop = closer.detect(100, _submap(later, L_ROOM, seed=1), poses)
@@ -49,7 +49,7 @@ def test_detects_a_revisit_and_measures_it():
 def test_rejects_a_different_place():
     closer = LoopCloser(ScanMatcher(kernel=0.05), min_separation=50)
     p = np.array([1.5, 1.5, 0.0])
-    closer.add(0, _submap(p, L_ROOM))
+    closer.add(0, _submap(p, L_ROOM), p)
     # a smaller room shares the corner at (0, 0), but its wall y = 4.5 is nowhere in the L room
     assert closer.detect(100, _submap(p, SMALL, seed=1), {0: p, 100: p}) is None
     # a 7 x 6 room: every wall it shows is also in the L room, but it lacks the L's inner corner
@@ -60,7 +60,7 @@ def test_rejects_a_different_place():
 def test_recent_and_far_keyframes_are_not_candidates():
     closer = LoopCloser(ScanMatcher(kernel=0.05), min_separation=50, search_radius=2.0)
     p = np.array([1.5, 1.5, 0.0])
-    closer.add(0, _submap(p, L_ROOM))
+    closer.add(0, _submap(p, L_ROOM), p)
     assert closer.detect(30, _submap(p, L_ROOM), {0: p, 30: p}) is None  # too recent
     far = p + [3.0, 0, 0]
     assert closer.detect(100, _submap(p, L_ROOM), {0: p, 100: far}) is None  # estimate says far away

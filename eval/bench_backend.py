@@ -1,0 +1,84 @@
+"""Speed of the whole mapping run on a long recording, on one CPU core.
+
+    .venv/bin/python eval/bench_backend.py [--minutes 30] [--world paper-room] [--seed 0]
+                                           [--model PATH | --oracle] [--config YAML] [--out DIR]
+
+Simulates the recording (3 Hz ring), runs ``egst map``'s pipeline over it (the oracle-with-noise
+front end by default, or a trained model) pinned to one core, and prints per stage the median,
+p95 and max ms per frame of CPU time (the thread's own: on a shared machine, wall time also counts
+the waits for a core), the total, the whole offline time (including the final batch solve,
+the map rebuild and writing the outputs; CPU and wall), and whether the per-frame cost stays flat: the median
+total of the first and the last tenth of the run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from backend.mapper import Mapper
+from backend.oracle_frontend import OracleFrontEnd
+from egst_graph.config import SimConfig
+from egst_graph.outputs import StageTimer
+from egst_graph.pipeline import MappingRun, RunInfo, mapper_config
+from egst_graph.simulate import simulate
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=30.0)
+    ap.add_argument("--world", default="paper-room")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--model", default=None, help="a trained front end (default: the oracle-with-noise one)")
+    ap.add_argument("--config", default=None, help="back-end YAML (default: built-in)")
+    ap.add_argument("--out", default="/tmp/egst_bench_backend")
+    args = ap.parse_args()
+
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # SPEC: one CPU core
+    t0 = time.perf_counter()
+    rec, truth = simulate(SimConfig(world=args.world, duration=60.0 * args.minutes, seed=args.seed))
+    frames = rec.frames()
+    print(f"simulated {args.minutes:g} min of {args.world}: {len(frames)} frames in {time.perf_counter() - t0:.0f} s")
+    if args.model:
+        import torch
+
+        from frontend.inference import FrontEnd
+
+        torch.set_num_threads(1)
+        front = FrontEnd.load(args.model)
+    else:
+        front = OracleFrontEnd(truth, rec.ring)
+    cfg = mapper_config(args.config)
+    mapper = Mapper(rec.ring, cfg)
+    run = MappingRun(front, mapper, Path(args.out), RunInfo(rec.source), cfg.model_dump(mode="json"),
+                     truth=truth, flush_frames=0)
+    mapper.timer, run.timer = StageTimer(time.thread_time), StageTimer(time.thread_time)
+    start, cpu0 = time.perf_counter(), time.thread_time()
+    result = run.run(frames, rec.ring)
+    wall, cpu = time.perf_counter() - start, time.thread_time() - cpu0
+
+    print("CPU ms per frame")
+    print(f"{'stage':24s} {'median ms':>10s} {'p95 ms':>8s} {'max ms':>8s}")
+    for name, t in result["timings"].items():
+        print(f"{name:24s} {t['median_ms']:10.2f} {t['p95_ms']:8.2f} {t['max_ms']:8.1f}")
+    total = np.asarray(run.timer.samples["total"])
+    tenth = max(1, len(total) // 10)
+    print(f"per-frame total, first tenth median {np.median(total[:tenth]):.2f} ms, "
+          f"last tenth median {np.median(total[-tenth:]):.2f} ms")
+    print(f"whole offline run: {cpu:.1f} s CPU, {wall:.1f} s wall for {len(frames)} frames "
+          f"({len(frames) / cpu:.0f} frames per CPU second), of which the finish (batch LM + map rebuild) "
+          f"{result['timings']['finish']['max_ms'] / 1e3:.1f} s CPU; load average now {os.getloadavg()[0]:.1f}")
+    import json
+
+    metrics = json.loads((Path(args.out) / "metrics.json").read_text())
+    print(f"ATE {metrics['trajectory']['ate_m']:.3f} m, map F1 {metrics['map']['f1']:.3f}; "
+          f"counters {result['counters']}")
+
+
+if __name__ == "__main__":
+    main()
