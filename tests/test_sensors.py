@@ -45,7 +45,7 @@ def ping(w: World, cfg: UltrasonicConfig, truth: PoseStream | None = None, secon
 @pytest.mark.parametrize("d", [1.0, 2.5, 4.5])
 def test_sensor_facing_wall_reads_its_distance_within_noise(d):
     cfg = one_sensor()
-    r = ping(world(wall_at_x(d)), cfg).ranges
+    r = ping(world(wall_at_x(d)), cfg, seconds=100.0).ranges
     ok = np.isfinite(r)
     assert ok.mean() > 0.95  # only dropouts (1 %) and garbled readings (0.2 %) are lost
     sigma = cfg.range_noise_const + cfg.range_noise_frac * d
