@@ -82,6 +82,9 @@ def test_too_close_reads_minus_inf_and_empty_space_plus_inf():
     assert np.all(np.isneginf(ping(world(wall_at_x(0.3)), cfg).ranges))
     assert np.all(np.isposinf(ping(world(wall_at_x(-3.0)), cfg).ranges))  # wall behind the sensor
     assert np.all(np.isposinf(ping(world(wall_at_x(5.5)), cfg).ranges))  # beyond max_range
+    empty = World("empty", np.zeros((0, 4)), np.zeros(0, int))
+    assert np.all(np.isposinf(ping(empty, cfg).ranges))
+    assert np.all(np.isposinf(lidar.simulate_lidar(empty, still(), LidarConfig(), 0.0, 0.5, np.random.default_rng(0)).ranges))
 
 
 def test_dropouts_read_no_echo_and_garbled_readings_nan():

@@ -91,7 +91,7 @@ def _measure(world: World, laser: np.ndarray, knots: np.ndarray, increment: floa
     if _TRANSPARENT[world.materials].any():
         _through_glass(world, origins, angles, dist, seg, cos_inc, cfg.max_range)
 
-    mat = world.materials[np.maximum(seg, 0)]
+    mat = np.append(world.materials, 0)[seg]  # segment -1 (no hit) reads the padding
     fade = np.clip(cos_inc / np.cos(np.radians(_GRAZING_DEG)), 0.0, 1.0)
     p_return = np.where(seg >= 0, _REFLECTIVITY[mat] * fade, 0.0)
     if world.smoke:
@@ -111,7 +111,7 @@ def _through_glass(world: World, origins: np.ndarray, angles: np.ndarray, dist: 
                    cos_inc: np.ndarray, max_range: float) -> None:
     """Continue beams that hit a transparent surface away from its normal; updates the hit arrays in place."""
     for _ in range(_MAX_GLASS_PANES):
-        mat = world.materials[np.maximum(seg, 0)]
+        mat = np.append(world.materials, 0)[seg]
         passes = np.flatnonzero((seg >= 0) & _TRANSPARENT[mat] & (cos_inc < _GLASS_NORMAL_COS[mat]))
         if len(passes) == 0:
             return

@@ -131,7 +131,7 @@ def _first_echo(world: World, poses: np.ndarray, cfg: UltrasonicConfig, horizon:
     angles = poses[:, 2:3] + phi[None, :]
     origins = np.broadcast_to(poses[:, None, :2], (len(poses), n, 2))
     hits = cast_fans(origins, angles, angles[:, 0], 2.0 * half / (n - 1), world.segments, horizon, poses[:, :2])
-    mat = world.materials[np.maximum(hits.segment, 0)]
+    mat = np.append(world.materials, 0)[hits.segment]  # segment -1 (no hit) reads the padding
     inc = np.arccos(np.clip(hits.cos_incidence, 0.0, 1.0))
     lobe = np.exp(-((inc / _SPECULAR_WIDTH[mat]) ** 2)) + _DIFFUSE[mat] * hits.cos_incidence
     gain = _gain(phi, half, cfg.edge_gain)
@@ -162,7 +162,7 @@ def _corner_echoes(world: World, poses: np.ndarray, angles: np.ndarray, hits: Hi
     # Going out and back over two surfaces is never shorter than twice the first hit, so only rays
     # whose first hit is nearer than the ping's direct echo can beat it, and their amplitude is
     # at most reflectivity x sending gain x loss at that first hit.
-    bound = _REFLECTIVITY[world.materials[np.maximum(hits.segment, 0)]] * gain[None, :] * _loss(hits.distance)
+    bound = _REFLECTIVITY[np.append(world.materials, 0)[hits.segment]] * gain[None, :] * _loss(hits.distance)
     ping, ray = np.nonzero((hits.segment >= 0) & (hits.distance < direct[:, None]) & (bound > threshold[:, None]))
     if len(ping) == 0:
         return out, out_bearing
