@@ -281,3 +281,42 @@ def map_command(
     metrics = " (metrics.json)" if "metrics.json" in run["outputs"] else ""
     typer.echo(f"wrote {out}{metrics}: {run['frames']} frames, {t['median_ms']:.1f} ms per frame (median), "
                f"{len(run['events'])} event(s) in run.json")
+
+
+@app.command()
+def ablate(
+    config: str = typer.Option(..., "--config", help="ablation YAML, e.g. configs/ablation.yaml"),
+    out: str = typer.Option(..., "--out", help="folder: ablation.md, ablation.csv, per_recording.json, figures/, runs/"),
+) -> None:
+    """The ablation / comparison table: every method on the same held-out simulated recordings."""
+    from pathlib import Path
+
+    from eval.ablation import load_config, print_table, run_ablation
+
+    if (Path(out) / "per_recording.json").exists():  # before running: a finished table must not be lost
+        fail(f"{out}: holds an ablation already; choose another --out")
+    try:
+        cfg = load_config(config)
+        rows, _ = run_ablation(cfg, out, config, progress=True)
+    except (ValueError, OSError) as err:  # ConfigError, AblationError, ModelFileError, no such file
+        fail(str(err))
+    print_table(rows, f"Ablation ({len(cfg.recordings)} held-out recordings)")
+    typer.echo(f"wrote {out}/ablation.md, ablation.csv, per_recording.json, figures/ and runs/")
+
+
+@app.command()
+def demo(
+    out: str = typer.Option("out/demo", "--out", help="folder for the table, figures and runs"),
+    config: str = typer.Option(None, "--config", help="demo YAML (default: configs/demo.yaml)"),
+) -> None:
+    """The paper's comparison in a few minutes: its room (series I and II), the full system with the
+    shipped model against the LiDAR baseline; table and figures into --out."""
+    from eval.ablation import print_table
+    from eval.demo import run_demo
+
+    try:
+        rows, wall = run_demo(out, config)
+    except (ValueError, OSError) as err:  # DemoError (no shipped model), ConfigError, ModelFileError
+        fail(str(err))
+    print_table(rows, "EGST-Graph demo: the paper's room, series I and II")
+    typer.echo(f"wrote {out}/ablation.md, ablation.csv, figures/ in {wall / 60:.1f} min")

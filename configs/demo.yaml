@@ -1,0 +1,24 @@
+# `make demo` (egst demo --out out/demo): the paper's comparison in a few minutes on a laptop CPU.
+# The paper's room, series I (one obstacle) and series II (two), on held-out world seeds (none of the
+# front end's splits: frontend/data.py), with the shipped model; the ablation runner (eval.ablation).
+recordings:
+  - {world: series-1, seed: 300011, duration: 40}
+  - {world: series-2, seed: 300012, duration: 40}
+
+frontend: default               # the shipped model egst_graph/models/default
+mapper: configs/map_default.yaml
+
+rows:
+  truth: [clean]
+  lidar: [clean, foam]          # foam: the same room with dark foam walls, which the LiDAR cannot see
+  sonar-cone: [clean]
+  paper: [clean]
+  full: [clean, foam]
+
+lidar:
+  loop_every: 10
+  loop_candidates: 1
+
+figures:
+  enabled: true
+  frames: []

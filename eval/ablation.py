@@ -1,0 +1,656 @@
+"""The ablation / comparison table: every method on the same held-out recordings, in one run.
+
+``egst ablate --config configs/ablation.yaml --out DIR``. One recording's path through it:
+
+1. it is simulated clean and in each degraded condition a row asks for (smoke, glass, foam: the
+   same room and the same trajectory, only materials and smoke change);
+2. every row runs its method on it (:data:`METHODS`): the ground truth itself, the LiDAR baseline,
+   the sonar cone map at the true poses, or the mapping pipeline with the front end and one
+   back-end configuration (``egst_graph.pipeline``);
+3. :func:`score` measures the result by SPEC section 4 (``eval.metrics``): the trajectory at the
+   ultrasonic frame stamps against the truth, the map (moved by the same alignment) against the
+   observable walls, and the compute time per frame;
+4. the numbers go to ``DIR/per_recording.json`` at once (an interrupted run keeps them); the mean
+   per row to ``DIR/ablation.md`` and ``DIR/ablation.csv``; figures to ``DIR/figures/``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import platform
+import time
+from collections.abc import Callable
+from contextlib import nullcontext
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import Field
+
+from egst_graph import se2
+from egst_graph.config import SimConfig, _Section, build, load_yaml
+from egst_graph.frames import FrontendStep, PoseStream, Recording, RingGeometry, Truth, UltrasonicFrame, scan_angles
+from eval.lidar_baseline import BaselineConfig
+
+Condition = Literal["clean", "smoke", "glass", "foam", "metal"]
+MethodName = Literal["truth", "ideal-scans", "lidar", "sonar-cone", "paper", "kiss-icp", "full", "fixed-cov",
+                     "no-scan-to-map", "no-echo", "no-loops"]
+
+
+class AblationError(ValueError):
+    """The ablation cannot run as configured (seeds used in training, a missing model, ...)."""
+
+
+# --------------------------------------------------------------------------------------------
+# Configuration
+
+
+class RecordingSpec(_Section):
+    world: str = Field(..., description="a world name of egst_graph.worlds (paper-room, series-1, ...)")
+    seed: int = Field(..., ge=0, description="world, trajectory and noise seed; must be one no model trained on")
+    duration: float = Field(60.0, gt=5.0, le=3600.0, description="simulated seconds")
+
+    @property
+    def name(self) -> str:
+        return f"{self.world}-{self.seed}"
+
+
+class SonarConfig(_Section):
+    resolution: float = Field(0.05, gt=0.0, le=1.0, description="m per cell")
+    no_echo_free: bool = Field(True, description="a silent sensor frees its whole cone")
+
+
+class FigureConfig(_Section):
+    enabled: bool = True
+    frames: tuple[int, ...] = Field((), description="Fig. 4 frames of the first recording; empty = 3 spread over it")
+
+
+DEFAULT_ROWS: dict[str, tuple[str, ...]] = {
+    "truth": ("clean",), "ideal-scans": ("clean",), "lidar": ("clean", "foam", "glass", "smoke"),
+    "sonar-cone": ("clean", "foam", "glass", "smoke"), "paper": ("clean",), "kiss-icp": ("clean",),
+    "full": ("clean", "foam", "glass", "smoke"), "fixed-cov": ("clean",), "no-scan-to-map": ("clean",),
+    "no-echo": ("clean",), "no-loops": ("clean",)}
+
+
+class AblationConfig(_Section):
+    """``configs/ablation.yaml``: which recordings, which rows in which conditions, which models."""
+
+    recordings: tuple[RecordingSpec, ...] = Field(..., min_length=1)
+    frontend: str = Field("default", description="default = the shipped model; a model path; or oracle "
+                          "(backend/oracle_frontend.py, reads the truth: for tests, not a learned model)")
+    mapper: str | None = Field(None, description="back-end YAML (backend.mapper.MapperConfig); null = defaults")
+    rows: dict[MethodName, tuple[Condition, ...]] = Field(default_factory=lambda: dict(DEFAULT_ROWS),
+                                                          description="method: the conditions it runs in")
+    lidar: BaselineConfig = BaselineConfig()
+    sonar: SonarConfig = SonarConfig()
+    figures: FigureConfig = FigureConfig()
+
+
+def load_config(path: str | Path) -> AblationConfig:
+    """The config; a relative ``mapper`` path is taken from the current folder, else from the folder
+    above the config's (the repository root for ``configs/*.yaml``), so ``egst demo`` runs anywhere."""
+    cfg = build(AblationConfig, load_yaml(path), str(path))
+    if cfg.mapper is not None and not Path(cfg.mapper).is_absolute() and not Path(cfg.mapper).exists():
+        beside = Path(path).resolve().parent.parent / cfg.mapper
+        if beside.is_file():
+            cfg = cfg.model_copy(update={"mapper": str(beside)})
+    return cfg
+
+
+# --------------------------------------------------------------------------------------------
+# Front ends
+
+
+class FrontEnds:
+    """Fresh front ends of the configured kind, one per run (a front end keeps a sliding window)."""
+
+    def __init__(self, spec: str) -> None:
+        self.spec = spec
+        self.path: Path | None = None
+        self.meta: dict[str, Any] = {}
+        if spec != "oracle":
+            from frontend.checkpoint import model_paths
+            from frontend.inference import DEFAULT_MODEL, FrontEnd
+
+            path = DEFAULT_MODEL if spec == "default" else Path(spec)
+            front = FrontEnd.load(path)  # a ModelFileError (ValueError) names a missing or bad file
+            self.path, self.meta = model_paths(path)[0], front.meta
+
+    def make(self, rec: Recording, truth: Truth, seed: int):
+        if self.path is None:
+            from backend.oracle_frontend import OracleFrontEnd
+
+            return OracleFrontEnd(truth, rec.ring, seed=seed)
+        from frontend.inference import FrontEnd
+
+        return FrontEnd.load(self.path)
+
+    def training_seeds(self) -> dict[str, Any] | None:
+        """The worlds and seeds the model trained and calibrated on, from its model.json."""
+        data = self.meta.get("config", {}).get("data")
+        if data is None:
+            return None
+        from frontend.data import SPLIT_SEED_BASE
+
+        return {"worlds": list(data["worlds"]),
+                "train": [SPLIT_SEED_BASE["train"], SPLIT_SEED_BASE["train"] + data["train_seeds"] - 1],
+                "val": [SPLIT_SEED_BASE["val"], SPLIT_SEED_BASE["val"] + data["val_seeds"] - 1]}
+
+    def check_held_out(self, recordings: tuple[RecordingSpec, ...]) -> None:
+        seen = self.training_seeds()
+        if seen is None:
+            return
+        for r in recordings:
+            for split in ("train", "val"):
+                lo, hi = seen[split]
+                if r.world in seen["worlds"] and lo <= r.seed <= hi:
+                    raise AblationError(f"recording {r.name}: model {self.path} used seeds {lo}..{hi} of {r.world} "
+                                        f"for {split}; choose a held-out seed")
+
+    def describe(self) -> dict[str, Any]:
+        if self.path is None:
+            return {"kind": "oracle-with-noise (backend/oracle_frontend.py): reads the simulator's truth, "
+                            "NOT a learned model"}
+        from egst_graph.pipeline import model_info
+        from frontend.inference import DEFAULT_MODEL
+
+        shipped = self.path.with_suffix("") == DEFAULT_MODEL
+        return {"kind": "shipped model" if shipped else "model", **model_info(self.path),
+                "training_seeds": self.training_seeds()}
+
+
+class KissIcpOdometry:
+    """A front end whose motion comes from kiss-icp registering each generated scan on its own
+    local map (frame to map); scans and confidences stay the wrapped front end's."""
+
+    def __init__(self, frontend, voxel_size: float = 0.10, sigmas: tuple[float, float, float] = (0.06, 0.06, 0.035)):
+        from kiss_icp.config import load_config as kiss_config
+        from kiss_icp.kiss_icp import KissICP
+
+        self.frontend, self.geometry = frontend, frontend.geometry
+        cfg = kiss_config(None)
+        cfg.mapping.voxel_size = voxel_size
+        cfg.data.max_range, cfg.data.min_range, cfg.data.deskew = self.geometry.max_range, 0.0, False
+        cfg.registration.max_num_threads = 1  # SPEC: rates on one core
+        self.odom = KissICP(cfg)
+        self.cov = np.diag(np.square(sigmas))  # kiss-icp gives none; the plain composition ignores it
+        self.angles = scan_angles()
+
+    def step(self, frame: UltrasonicFrame) -> FrontendStep:
+        s = self.frontend.step(frame)
+        r = np.asarray(s.scan, float)
+        ok = np.isfinite(r) & (r > 0) & (r <= self.geometry.max_range)
+        before = self.odom.last_pose.copy()
+        if ok.sum() >= 5:
+            points = np.column_stack([r[ok] * np.cos(self.angles[ok]), r[ok] * np.sin(self.angles[ok]), np.zeros(ok.sum())])
+            self.odom.register_frame(points, np.zeros(len(points)))
+        else:  # too few points to register: kiss-icp's own constant-velocity prediction
+            self.odom.last_pose = self.odom.last_pose @ self.odom.last_delta
+        d = np.linalg.solve(before, self.odom.last_pose)
+        rel = np.array([d[0, 3], d[1, 3], np.arctan2(d[1, 0], d[0, 0])])
+        return FrontendStep(frame, s.scan, s.confidence, rel, self.cov)
+
+
+# --------------------------------------------------------------------------------------------
+# Methods: one recording in one condition in, an estimate out
+
+
+@dataclass
+class Case:
+    """One recording in one condition, with what every method needs."""
+
+    spec: RecordingSpec
+    condition: str
+    rec: Recording
+    truth: Truth
+    cells: np.ndarray  # (C, 2) truth map cells
+    seen: np.ndarray  # (C,) observable from the true path
+    out: Path  # this case's run folders
+    cfg: AblationConfig
+    frontends: FrontEnds
+    on_progress: Callable[[int, int], None] | None = None
+
+
+@dataclass
+class Estimate:
+    """What a method produced: poses, the map's occupied cells (both in its own frame) and timings."""
+
+    stamps: np.ndarray  # (T,)
+    poses: np.ndarray  # (T, 3)
+    occupied: np.ndarray  # (P, 2)
+    frame_ms: np.ndarray | None = None  # (F,) compute per input frame; None for references
+    input_hz: float = float("nan")  # the rate its input frames arrive at
+    scans: tuple[np.ndarray, np.ndarray] | None = None  # generated (F, 720) ranges and confidences
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def _rate(stamps: np.ndarray) -> float:
+    return (len(stamps) - 1) / float(stamps[-1] - stamps[0]) if len(stamps) > 1 else float("nan")
+
+
+def run_truth(case: Case) -> Estimate:
+    """The reference itself: true poses, the observable truth cells as the map (F1 1 by definition)."""
+    return Estimate(case.truth.frame_stamps, case.truth.poses, case.cells[case.seen])
+
+
+def run_ideal_scans(case: Case) -> Estimate:
+    """The ideal 360 deg label scans (5 m) into the occupancy grid at the true poses: the best map
+    this grid and metric give a perfect scan generator with perfect odometry."""
+    from backend.occupancy import OccupancyGrid
+
+    grid = OccupancyGrid(case.cfg.sonar.resolution)
+    angles = scan_angles()
+    for pose, scan in zip(case.truth.poses, case.truth.ideal_scans):
+        grid.integrate(pose, scan, angles, max_range=case.rec.ring.max_range)
+    return Estimate(case.truth.frame_stamps, case.truth.poses, grid.occupied_points())
+
+
+def run_lidar(case: Case) -> Estimate:
+    from eval.lidar_baseline import run_baseline, save_result
+
+    lidar = case.rec.lidar
+    if lidar is None or len(lidar.stamps) < 3:
+        raise AblationError(f"{case.spec.name}: the recording has no LiDAR scans")
+    res = run_baseline(lidar.stamps, lidar.ranges, lidar.angles, case.cfg.lidar, case.rec.lidar_mount,
+                       progress=case.on_progress)
+    save_result(res, case.out / "lidar")
+    return Estimate(res.stamps, res.poses, res.grid.occupied_points(), res.frame_ms, _rate(lidar.stamps),
+                    info=res.summary())
+
+
+def run_sonar_cone(case: Case) -> Estimate:
+    """Every reading into a sonar cone map at the true poses (mocap, 50 Hz), timed per frame."""
+    from backend.occupancy import OccupancyGrid
+    from eval.sonar_map import integrate_readings, sensor_poses
+
+    rec, truth = case.rec, case.truth
+    trajectory = rec.mocap if rec.mocap is not None else PoseStream(truth.frame_stamps, truth.poses)
+    us = rec.ultrasonic
+    poses = sensor_poses(us, rec.ring, trajectory)
+    grid = OccupancyGrid(case.cfg.sonar.resolution)
+    # each frame integrates the readings that arrived since the previous one
+    ends = np.searchsorted(us.stamps, truth.frame_stamps, side="right")
+    frame_ms = np.zeros(len(ends))
+    for k, (lo, hi) in enumerate(zip(np.r_[0, ends[:-1]], ends)):
+        t0 = time.perf_counter()
+        integrate_readings(grid, us.ranges[lo:hi], poses[lo:hi], rec.ring, case.cfg.sonar.no_echo_free)
+        frame_ms[k] = 1e3 * (time.perf_counter() - t0)
+    stamps = truth.frame_stamps
+    return Estimate(stamps, trajectory.at(stamps), grid.occupied_points(), frame_ms, _rate(stamps))
+
+
+def _run_pipeline(case: Case, row: str, switches: dict[str, Any], wrap=None) -> Estimate:
+    """One run of the mapping pipeline (front end + back end), outputs in ``case.out / row``."""
+    import torch
+
+    from backend.mapper import Mapper
+    from egst_graph.pipeline import MappingRun, PipelineError, RunInfo, mapper_config
+
+    torch.set_num_threads(1)  # SPEC: compute time per frame on one CPU core
+    rec = case.rec
+    front = case.frontends.make(rec, case.truth, case.spec.seed)
+    why = front.geometry.mismatch(rec.ring)
+    if why is not None:
+        raise PipelineError(f"{case.spec.name}: the sensor ring does not match the front end's: {why}")
+    if wrap is not None:
+        front = wrap(front)
+    cfg = mapper_config(case.cfg.mapper, **switches)
+    mapper = Mapper(rec.ring, cfg)
+    run = MappingRun(front, mapper, case.out / row, RunInfo(f"simulated {case.spec.name} ({case.condition})",
+                     case.frontends.describe()), cfg.model_dump(mode="json"), truth=case.truth, mocap=rec.mocap)
+    result = run.run(rec.frames(), rec.ring)
+    steps = run.steps
+    stamps = np.array([s.frame.stamp for s in steps])
+    return Estimate(stamps, mapper.trajectory(), mapper.occupancy().occupied_points(),
+                    np.asarray(run.timer.samples["total"]), _rate(stamps),
+                    (np.array([s.scan for s in steps]), np.array([s.confidence for s in steps])),
+                    info={"counters": result["counters"], "finish_ms": result["timings"]["finish"]["median_ms"]})
+
+
+def _pipeline(**switches: Any) -> Callable[[Case, str], Estimate]:
+    return lambda case, row: _run_pipeline(case, row, switches)
+
+
+def run_kiss_icp(case: Case, row: str) -> Estimate:
+    """kiss-icp odometry on the generated scans, composed plainly, the map built as the paper row's."""
+    return _run_pipeline(case, row, {"backend": "none"}, wrap=KissIcpOdometry)
+
+
+@dataclass(frozen=True)
+class Method:
+    label: str  # short: a table cell
+    about: str  # one sentence for the table's legend
+    run: Callable[..., Estimate]
+    pipeline: bool = False  # takes (case, row) and writes a run folder
+
+
+METHODS: dict[str, Method] = {
+    "truth": Method("ground truth", "the true poses; the map is the observable true walls (F1 1 by definition)",
+                    run_truth),
+    "ideal-scans": Method("ideal scans @ true poses", "the ideal 360° label scans (5 m) in the occupancy grid at "
+                          "the true poses: a perfect scan generator with perfect odometry", run_ideal_scans),
+    "lidar": Method("LiDAR baseline", "Cartographer-style 2-D LiDAR SLAM (eval.lidar_baseline), 10 Hz, 12 m",
+                    run_lidar),
+    "sonar-cone": Method("sonar cone map @ true poses", "the 12 raw readings, classical sonar cone model (arc "
+                         "occupied, interior free), at the true poses (mocap): the classical reference",
+                         run_sonar_cone),
+    "paper": Method("paper (EGST-UOAM)", "generated scans + learned relative poses, composed (back end none)",
+                    _pipeline(backend="none"), True),
+    "kiss-icp": Method("kiss-icp on generated scans", "classical odometry: kiss-icp registering each generated "
+                       "scan on its local map, composed; map as the paper row", run_kiss_icp, True),
+    "full": Method("full system", "GTSAM graph + learned covariances + scan-to-map + echo factors + loop closure",
+                   _pipeline(), True),
+    "fixed-cov": Method("full − learned cov", "the full system with fixed odometry covariances",
+                        _pipeline(fixed_cov=True), True),
+    "no-scan-to-map": Method("full − scan-to-map", "the full system without scan-to-map factors",
+                             _pipeline(scan_to_map=False), True),
+    "no-echo": Method("full − echo factors", "the full system without raw-echo factors", _pipeline(echo=False),
+                      True),
+    "no-loops": Method("full − loop closure", "the full system without loop closure", _pipeline(loops=False), True),
+}
+
+
+# --------------------------------------------------------------------------------------------
+# Scoring (SPEC section 4)
+
+
+@dataclass
+class Scored:
+    metrics: dict[str, float]
+    stamps: np.ndarray  # (T,) truth frame stamps inside the estimate's span
+    aligned: np.ndarray  # (T, 3) estimate after the rigid SE(2) alignment
+    truth: np.ndarray  # (T, 3)
+    error: np.ndarray  # (T,) position error, m
+    occupied: np.ndarray  # (P, 2) the map's occupied cells, aligned onto the truth
+
+
+def score(est: Estimate, case: Case) -> Scored:
+    """SPEC section 4 numbers of one estimate. Every trajectory is scored at the ultrasonic frame
+    stamps (a 10 Hz LiDAR trajectory is interpolated to them), the map moved by the trajectory's
+    alignment. ``hz`` is the rate a live run sustains: the input rate, unless the mean compute per
+    frame is slower."""
+    from eval.metrics import map_score, trajectory_errors
+
+    t = case.truth.frame_stamps
+    t = t[(t >= est.stamps[0]) & (t <= est.stamps[-1])]
+    poses = se2.interpolate(est.stamps, est.poses, t)
+    err = trajectory_errors(t, poses, case.truth.frame_stamps, case.truth.poses)
+    occupied = se2.transform_points(err.alignment, est.occupied)
+    m: dict[str, float] = {**err.summary(), **{f"map_{k}": v for k, v in map_score(occupied, case.cells, case.seen)
+                                                 .summary().items()}}
+    if est.frame_ms is not None and len(est.frame_ms):
+        ms = np.asarray(est.frame_ms, float)
+        m.update(ms_median=float(np.median(ms)), ms_p95=float(np.percentile(ms, 95)), ms_mean=float(ms.mean()),
+                 input_hz=est.input_hz, hz=float(min(est.input_hz, 1e3 / ms.mean())))
+    return Scored(m, err.stamps, err.aligned, err.truth, err.position_error, occupied)
+
+
+# --------------------------------------------------------------------------------------------
+# The table
+
+
+COLUMNS = [("ATE (m)", "ate_m", 3), ("ATE %", "ate_percent", 2), ("RPE %", "rpe_trans_percent", 1),
+           ("RPE deg/m", "rpe_rot_deg_per_m", 2), ("F1@0.10", "map_f1", 3), ("IoU", "map_iou", 3),
+           ("Hz", "hz", 2), ("ms/frame", "ms_median", 1)]
+CSV_KEYS = ["ate_m", "ate_percent", "rpe_trans_percent", "rpe_rot_deg_per_m", "map_f1", "map_iou", "map_precision",
+            "map_recall", "hz", "ms_median", "ms_p95", "ms_mean"]
+
+
+@dataclass
+class Row:
+    method: str
+    condition: str
+    results: list[dict[str, Any]]  # per recording: {"recording", "metrics"} or {"recording", "error"}
+
+    @property
+    def label(self) -> str:
+        return METHODS[self.method].label
+
+    def mean(self, key: str) -> float:
+        values = [r["metrics"].get(key, np.nan) for r in self.results if "metrics" in r]
+        values = [v for v in values if v is not None and np.isfinite(v)]
+        return float(np.mean(values)) if values else float("nan")
+
+    @property
+    def failures(self) -> list[str]:
+        return [f"{r['recording']}: {r['error']}" for r in self.results if "error" in r]
+
+
+def _fmt(value: float, digits: int) -> str:
+    return "–" if not np.isfinite(value) else f"{value:.{digits}f}"
+
+
+def table_rows(rows: list[Row]) -> list[list[str]]:
+    """The table's cells: method, condition, recordings scored, then :data:`COLUMNS`."""
+    out = []
+    for row in rows:
+        n = sum("metrics" in r for r in row.results)
+        cells = [row.label, row.condition, f"{n}/{len(row.results)}"]
+        out.append(cells + [_fmt(row.mean(key), d) for _, key, d in COLUMNS])
+    return out
+
+
+HEADINGS = ["method", "condition", "n"] + [c for c, _, _ in COLUMNS]
+
+
+def markdown(rows: list[Row], header: str) -> str:
+    lines = [header, "", "| " + " | ".join(HEADINGS) + " |", "|" + "---|" * len(HEADINGS)]
+    lines += ["| " + " | ".join(cells) + " |" for cells in table_rows(rows)]
+    lines += ["", "Rows:"] + [f"- **{METHODS[m].label}**: {METHODS[m].about}."
+                              for m in dict.fromkeys(row.method for row in rows)]
+    failures = [f"- {row.label} ({row.condition}): {f}" for row in rows for f in row.failures]
+    if failures:
+        lines += ["", "Failed runs (left out of the means):", *failures]
+    return "\n".join(lines) + "\n"
+
+
+def csv_text(rows: list[Row]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["method", "label", "condition", "recordings", "failed"] + CSV_KEYS)
+    for row in rows:
+        n = sum("metrics" in r for r in row.results)
+        w.writerow([row.method, row.label, row.condition, n, len(row.results) - n]
+                   + [f"{row.mean(k):.6g}" for k in CSV_KEYS])
+    return buf.getvalue()
+
+
+def header_text(cfg: AblationConfig, frontends: FrontEnds, config_source: str) -> str:
+    front = frontends.describe()
+    recs = ", ".join(f"{r.world} seed {r.seed} ({r.duration:g} s)" for r in cfg.recordings)
+    if frontends.path is None:
+        model = front["kind"]
+    else:
+        seeds = front.get("training_seeds")
+        trained = ("training seeds unknown (model.json has no data config)" if seeds is None else
+                   f"trained on seeds {seeds['train'][0]}..{seeds['train'][1]}, calibrated on "
+                   f"{seeds['val'][0]}..{seeds['val'][1]} of {', '.join(seeds['worlds'])}")
+        model = f"{front['kind']} `{front['file']}` (sha256 {front['sha256'][:12]}), {trained}"
+    return "\n".join([
+        f"# Ablation: {len(cfg.recordings)} held-out simulated recording(s)",
+        "",
+        f"- Config: `{config_source}`; recordings: {recs}; seeds no model trained or calibrated on.",
+        f"- Front end: {model}.",
+        f"- Back end: `{cfg.mapper or 'built-in defaults (backend.mapper.MapperConfig)'}`.",
+        "- Means over recordings (per recording: `per_recording.json`). SPEC section 4 via `eval.metrics`: every "
+        "trajectory scored at the ultrasonic frame stamps against the simulator's truth after a rigid SE(2) "
+        "alignment; the map moved by the same alignment, F1@0.10 / IoU against the walls observable within 5 m "
+        "of the true path.",
+        f"- Hz = the rate a live run sustains: the input rate (ultrasonic 3 Hz, LiDAR 10 Hz) unless the mean "
+        f"compute per frame is slower; ms/frame = median compute per frame (LiDAR: per scan), one thread, on "
+        f"{platform.processor() or platform.machine()} ({_cpu_name()}), a machine shared with other jobs.",
+        "- Conditions: the same world seed and trajectory with dark foam walls (absorb the LiDAR), a quarter of "
+        "the walls glass (LiDAR sees through), or smoke clouds (attenuate the LiDAR).",
+    ])
+
+
+def _cpu_name() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown CPU"
+
+
+# --------------------------------------------------------------------------------------------
+# The run
+
+
+@dataclass
+class CaseResult:
+    """The figures' material: per method, the scored estimate of one recording in one condition."""
+
+    case: Case
+    scored: dict[str, Scored] = field(default_factory=dict)
+    scans: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def simulate_case(spec: RecordingSpec, condition: str) -> tuple[Recording, Truth]:
+    from egst_graph.simulate import simulate
+
+    conditions = () if condition == "clean" else (condition,)
+    return simulate(SimConfig(world=spec.world, seed=spec.seed, duration=spec.duration, conditions=conditions))
+
+
+def _progress(show: bool):
+    if not show:
+        return nullcontext(None)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    return Progress(TextColumn("{task.description:<60}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+
+
+def run_ablation(cfg: AblationConfig, out: str | Path, config_source: str = "config",
+                 progress: bool = False) -> tuple[list[Row], str]:
+    """Run every row on every recording; write the table, per-recording JSON and figures into ``out``.
+
+    Returns the rows and the Markdown text of ``ablation.md``.
+    """
+    out = Path(out)
+    frontends = FrontEnds(cfg.frontend)
+    frontends.check_held_out(cfg.recordings)
+    header = header_text(cfg, frontends, config_source)
+    rows = [Row(m, c, []) for m, conditions in cfg.rows.items() for c in conditions]
+    conditions = list(dict.fromkeys(c for cs in cfg.rows.values() for c in cs))
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.time()
+    with _progress(progress) as bar:
+        total = len(cfg.recordings) * (len(rows) + len(conditions))
+        task = bar.add_task("ablation", total=total) if bar else None
+        sub = bar.add_task("", total=1, visible=False) if bar else None
+
+        def say(text: str) -> None:
+            if bar:
+                bar.update(task, description=text)
+
+        def sub_progress(done: int, of: int) -> None:
+            bar.update(sub, completed=done, total=of, visible=done < of)
+
+        for spec in cfg.recordings:
+            first = spec is cfg.recordings[0]
+            for condition in conditions:
+                say(f"{spec.name} {condition}: simulating")
+                case = _case(spec, condition, out, cfg, frontends, sub_progress if bar else None)
+                if bar:
+                    bar.advance(task)
+                result = CaseResult(case)
+                for row in (r for r in rows if r.condition == condition):
+                    say(f"{spec.name} {condition}: {row.method}")
+                    result_row = _run_row(row.method, case, result)
+                    row.results.append({"recording": spec.name, "world": spec.world, "seed": spec.seed,
+                                        "duration": spec.duration, **result_row})
+                    _write_json(out, cfg, header, rows, time.time() - start)
+                    if bar:
+                        bar.advance(task)
+                if cfg.figures.enabled:
+                    say(f"{spec.name} {condition}: figures")
+                    _figures(result, out / "figures" / spec.name, fig4=first and condition == "clean")
+    text = markdown(rows, header)
+    from egst_graph.outputs import atomic_write_text
+
+    atomic_write_text(out / "ablation.md", text)
+    atomic_write_text(out / "ablation.csv", csv_text(rows))
+    _write_json(out, cfg, header, rows, time.time() - start)
+    return rows, text
+
+
+def _case(spec: RecordingSpec, condition: str, out: Path, cfg: AblationConfig, frontends: FrontEnds,
+          on_progress) -> Case:
+    from eval.metrics import observable_mask, rasterise_segments
+
+    rec, truth = simulate_case(spec, condition)
+    cells = rasterise_segments(truth.segments, cfg.sonar.resolution)
+    seen = observable_mask(cells, truth.segments, truth.poses, rec.ring.max_range)
+    return Case(spec, condition, rec, truth, cells, seen, out / "runs" / spec.name / condition, cfg, frontends,
+                on_progress)
+
+
+def _run_row(method: str, case: Case, result: CaseResult) -> dict[str, Any]:
+    """Run and score one method; a failure is recorded with its reason, the run goes on."""
+    m = METHODS[method]
+    t0 = time.time()
+    try:
+        est = m.run(case, method) if m.pipeline else m.run(case)
+        scored = score(est, case)
+    except Exception as err:  # one method's failure must not lose the other rows
+        return {"error": f"{type(err).__name__}: {err}", "wall_s": time.time() - t0}
+    result.scored[method] = scored
+    if est.scans is not None and result.scans is None:
+        result.scans = est.scans
+    return {"metrics": scored.metrics, "info": est.info, "wall_s": time.time() - t0}
+
+
+def _write_json(out: Path, cfg: AblationConfig, header: str, rows: list[Row], wall_s: float) -> None:
+    from egst_graph.outputs import write_run_json
+
+    write_run_json(out / "per_recording.json", {
+        "header": header, "config": cfg.model_dump(mode="json"), "wall_s": wall_s,
+        "rows": [{"method": r.method, "label": r.label, "condition": r.condition, "results": r.results}
+                 for r in rows]})
+
+
+def _figures(result: CaseResult, folder: Path, fig4: bool) -> None:
+    from eval import figures
+
+    case = result.case
+    if not result.scored:
+        return
+    suffix = "" if case.condition == "clean" else f"-{case.condition}"
+    title = f"{case.spec.name} ({case.condition})"
+    panels = [figures.Panel(METHODS[m].label, s.stamps, s.aligned, s.truth, s.error, s.occupied,
+                            s.metrics["map_f1"], s.metrics["ate_m"]) for m, s in result.scored.items()]
+    figures.maps(panels, case.truth, folder / f"maps{suffix}.png", title)
+    figures.trajectories(panels, case.truth, folder / f"trajectories{suffix}.png", title)
+    figures.errors(panels, folder / f"error{suffix}.png", title)
+    if fig4 and result.scans is not None:  # the paper's Fig. 4: readings, generated scan, LiDAR, truth
+        from egst_graph.plot import plot_frame
+
+        n = min(len(case.truth.frame_stamps), len(result.scans[0]))
+        frames = case.cfg.figures.frames or tuple(int(f * (n - 1)) for f in (0.25, 0.5, 0.75))
+        for i in (i for i in frames if 0 <= i < n):
+            plot_frame(case.rec, case.truth, i, folder / f"fig4-frame{i:04d}.png",
+                       generated=(result.scans[0][i], result.scans[1][i]))
+
+
+def print_table(rows: list[Row], title: str = "Ablation") -> None:
+    """The table in the terminal (rich)."""
+    from rich import box
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False)
+    for h in HEADINGS:
+        table.add_column(h, justify="left" if h in ("method", "condition") else "right", no_wrap=True)
+    for cells in table_rows(rows):
+        table.add_row(*cells)
+    console = Console()
+    console.width = max(console.width, 132)  # piped output defaults to 80 columns: the table needs more
+    console.print(table)
+    for row in rows:
+        for f in row.failures:
+            console.print(f"[red]failed[/red] {row.label} ({row.condition}): {f}")
+
