@@ -14,12 +14,15 @@ sensor, stamped with the cycle's last echo.
 Faults never stop the ring: garbage is skipped by the parsers' resynchronisation, a bad
 checksum or CRC is counted and the reading dropped, a sensor that stops answering is marked dead
 after ``dead_after`` timeouts (then only probed now and then, so the cycle stays fast), and a
-port that vanishes (adapter unplugged) is reopened every ``reconnect_s`` until it is back.
+port that vanishes (adapter unplugged) is reopened every ``reconnect_s`` until it is back (name
+real adapters by ``/dev/serial/by-id/...``: a replugged USB adapter may come back as another
+``ttyUSB``).
 """
 
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Literal
@@ -32,8 +35,6 @@ from egst_graph import a21
 from egst_graph.config import RingConfig, UltrasonicConfig, _Section
 from egst_graph.frames import RangeStream, RingGeometry, UltrasonicFrame
 from egst_graph.sensors.ultrasonic import firing_groups
-
-SPEED_OF_SOUND = a21.SPEED_OF_SOUND  # turns a range into its echo's round-trip time
 
 
 def steady_clock() -> Callable[[], float]:
@@ -94,7 +95,7 @@ class SensorStats:
 
 @dataclass
 class DriverStats:
-    """Error counters, per sensor and per port: what the status line and run.json report."""
+    """Error counters, per sensor and overall: what the status line and run.json report."""
 
     sensors: list[SensorStats]
     checksum_errors: int = 0
@@ -103,14 +104,15 @@ class DriverStats:
     disconnects: int = 0
     reconnects: int = 0
     cycles: int = 0
-    events: list[str] = field(default_factory=list)
+    events: deque[str] = field(default_factory=lambda: deque(maxlen=200))  # the latest, so memory stays bounded
 
     def summary(self) -> dict:
         return {"cycles": self.cycles, "readings": sum(s.readings for s in self.sensors),
                 "timeouts": sum(s.timeouts for s in self.sensors), "checksum_errors": self.checksum_errors,
                 "garbage_bytes": self.garbage_bytes, "stale_answers": self.stale_answers,
                 "disconnects": self.disconnects, "reconnects": self.reconnects,
-                "dead_sensors": [f"us_{k + 1:02d}" for k, s in enumerate(self.sensors) if s.dead]}
+                "dead_sensors": [f"us_{k + 1:02d}" for k, s in enumerate(self.sensors) if s.dead],
+                "events": list(self.events)}
 
 
 @dataclass(frozen=True)
@@ -250,7 +252,7 @@ class A21Driver:
                     continue
                 r = a21.decode_distance(raw, self.cfg.ring.min_range, self.cfg.ring.max_range)
                 flight = r if np.isfinite(r) else self.cfg.ring.max_range
-                stamps.append(t_send + 2.0 * max(flight, 0.0) / SPEED_OF_SOUND)
+                stamps.append(t_send + 2.0 * max(flight, 0.0) / a21.SPEED_OF_SOUND)
                 sensors.append(k)
                 ranges.append(r)
         received = time.perf_counter()

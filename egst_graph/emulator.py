@@ -152,6 +152,7 @@ class _Port:
         self.master, self.slave = os.openpty()
         # Raw before anyone opens it: no echo, no line editing, all 256 byte values pass.
         tty.setraw(self.slave)
+        os.set_blocking(self.master, False)  # a host that stopped reading must not stall the emulator
         tmp = self.link.with_name(self.link.name + ".tmp")
         tmp.unlink(missing_ok=True)
         os.symlink(os.ttyname(self.slave), tmp)
@@ -249,8 +250,11 @@ class VirtualArray:
                         del self._reopen_at[i]
                 while self._due and self._due[0][0] <= now:
                     _, _, i, data = heapq.heappop(self._due)
-                    os.write(self._ports[i].master, data)
-                    self.answers += 1
+                    try:
+                        os.write(self._ports[i].master, data)
+                        self.answers += 1
+                    except BlockingIOError:
+                        pass  # nobody reads this port and its buffer is full: the answer is lost, as on a wire
                 wait = min(self._due[0][0] - now, 0.01) if self._due else 0.01
                 fds = {p.master: i for i, p in enumerate(self._ports) if p.is_open}
             if not fds:  # every port unplugged: wait for the replug

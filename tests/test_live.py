@@ -17,7 +17,8 @@ from backend.mapper import Mapper
 from egst_graph.bag import read_bag, write_bag
 from egst_graph.cli import app
 from egst_graph.config import UltrasonicConfig
-from egst_graph.driver import SPEED_OF_SOUND, A21Driver, DriverConfig
+from egst_graph.a21 import SPEED_OF_SOUND
+from egst_graph.driver import A21Driver, DriverConfig
 from egst_graph.emulator import EmulatorConfig, SimulatedRobot, VirtualArray
 from egst_graph.frames import Recording, RingGeometry
 from egst_graph.live import LiveConfig, LiveSession, in_thread, latency_figures, replay_frames
