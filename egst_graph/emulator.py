@@ -6,8 +6,11 @@ protocol (``egst_graph.a21``) from a :class:`RangeSource`: what sensor k hears w
 time t. :class:`SimulatedRobot` is the one that matters (a simulated robot moving in a world, in
 real time); :class:`StaticRanges` is a fixed scene for protocol tests.
 
-Timing is the sensor's: an A21 answers once its listening window closes, 15 ms for the nearest
-range grade up to 140 ms when nothing answers within its range, plus the bytes' time on the wire.
+Timing is the sensor's: an A21 answers in 15 to 140 ms depending on the range grade (data
+sheet). Modelled as: the echo's distance falls in one of ``range_grades`` equal bands of
+0..max_range, the band picks a delay linearly from 15 ms (nearest) to 140 ms (farthest, or no
+echo: the sensor listened its whole window), never less than the echo's own round trip; then
+the bytes' time on the wire at the baud rate.
 Faults can be injected to test the driver: garbage bytes before an answer, corrupted checksums,
 dead sensors, and the whole port vanishing for a while (the adapter unplugged).
 """

@@ -9,7 +9,7 @@ import pytest
 from egst_graph.config import ConfigError, RingConfig, build
 from egst_graph.a21 import SPEED_OF_SOUND
 from egst_graph.driver import A21Driver, DriverConfig
-from egst_graph.emulator import EmulatorConfig, StaticRanges, VirtualArray
+from egst_graph.emulator import EmulatorConfig, StaticRanges, VirtualArray, answer_delay
 
 # Sensor k reads 1.0 + 0.25 k m, except: us_04 nothing heard, us_08 interference, us_12 too close.
 SCENE = tuple([1.0 + 0.25 * k for k in range(12)])
@@ -147,3 +147,38 @@ def test_config_errors_name_the_problem():
     with pytest.raises(ValueError, match="no serial port"):
         A21Driver(DriverConfig())
     assert build(DriverConfig, {"ring": RingConfig(n_sensors=4).model_dump(), "ports": ["a"] * 4}).ring.n_sensors == 4
+
+
+def test_answer_delay_follows_the_range_grade():
+    cfg = EmulatorConfig()
+    assert answer_delay(0.6, 5.0, cfg) == pytest.approx(0.015)  # nearest grade
+    assert answer_delay(4.9, 5.0, cfg) == pytest.approx(0.140)  # farthest grade
+    assert answer_delay(np.inf, 5.0, cfg) == pytest.approx(0.140)  # nothing heard: the whole window
+    assert answer_delay(2.5, 5.0, cfg) == pytest.approx(0.015 + 0.125 * 2 / 4)  # grade 3 of 5
+    fast = EmulatorConfig(delay_scale=0.01)
+    assert answer_delay(4.9, 5.0, fast) == pytest.approx(2 * 4.9 / SPEED_OF_SOUND)  # never before the echo
+
+
+def test_emulator_answers_a_wrong_register_with_an_exception_and_ignores_strangers(tmp_path):
+    import serial
+
+    from egst_graph import a21
+
+    bus = tmp_path / "rs485"
+    with VirtualArray(StaticRanges(SCENE), [bus], EmulatorConfig(protocol="a21-modbus", **FAST)):
+        with serial.serial_for_url(str(bus), timeout=0.3) as port:
+            port.write(a21.encode_read_request(3, register=0x0200))
+            assert port.read(5) == a21.encode_exception(3, a21.ILLEGAL_ADDRESS)
+            port.write(a21.encode_read_request(99))  # nobody has address 99: silence
+            assert port.read(7) == b""
+            port.write(a21.encode_read_request(2))
+            assert a21.ModbusResponseParser().feed(port.read(7)) == [a21.ReadResponse(2, (1250,))]
+
+
+def test_emulator_rejects_impossible_setups(tmp_path):
+    with pytest.raises(ValueError, match="12 sensors need 12 links, got 1"):
+        VirtualArray(StaticRanges(SCENE), [tmp_path / "a"], EmulatorConfig())
+    with pytest.raises(ValueError, match="one link"):
+        VirtualArray(StaticRanges(SCENE), [tmp_path / "a", tmp_path / "b"], EmulatorConfig(protocol="a21-modbus"))
+    with pytest.raises(ValueError, match=r"dead_sensors \[13\]"):
+        VirtualArray(StaticRanges(SCENE), [tmp_path / "a"], EmulatorConfig(protocol="a21-modbus", dead_sensors=(13,)))
