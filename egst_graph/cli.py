@@ -208,7 +208,7 @@ def live(
     from egst_graph.bag import read_bag
     from egst_graph.driver import A21Driver
     from egst_graph.frames import RingGeometry
-    from egst_graph.live import LiveSession, in_thread, live_configs, replay_frames, run, stop_on_signals
+    from egst_graph.live import InThread, LiveSession, live_configs, replay_frames, run, stop_on_signals
     from egst_graph.pipeline import mapper_config, model_info
     from frontend.inference import FrontEnd
 
@@ -233,7 +233,10 @@ def live(
             frames, errors, driver = replay_frames(rec, rate, stop.is_set), None, None
         else:
             driver = A21Driver(drv_cfg)
-            frames, errors = in_thread(driver.frames(stop.is_set), stop), driver.stats.summary
+            frames = InThread(driver.frames(stop.is_set), stop)
+
+            def errors() -> dict:
+                return {**driver.stats.summary(), "dropped_frames": frames.dropped}
         meta = {"source": replay or list(drv_cfg.ports), "protocol": None if rec else drv_cfg.protocol,
                 "model": model_info(frontend.name), "config": {"driver": drv_cfg.model_dump(mode="json"),
                                                                "live": live_cfg.model_dump(mode="json"),

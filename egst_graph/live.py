@@ -5,8 +5,9 @@ turns the frame into a :class:`~egst_graph.frames.FrontendStep`, the mapper upda
 returns the pose; the time between the two is the frame's latency. Every pose is handed out as
 it comes (:meth:`LiveSession.poses` is an iterator; ``on_pose`` a callback).
 
-The frames are produced in their own thread, so the ring keeps its firing schedule whatever a
-mapping step costs; a slow mapper shows up as growing latency, never as a slower ring.
+The frames are produced in their own thread (:class:`InThread`), so the ring keeps its firing
+schedule whatever a mapping step costs; a slow mapper shows up as latency (and, beyond a bounded
+backlog, as dropped frames), never as a slower ring.
 
 The output folder is refreshed every ``refresh_s`` (trajectory.tum, map.pgm/yaml, run.json,
 each written atomically) so another program can watch it; :meth:`LiveSession.finish` runs the
@@ -114,39 +115,63 @@ def replay_frames(rec: Recording, rate: float = 1.0, stop: Callable[[], bool] | 
         yield TimedFrame(f, time.perf_counter(), echoes)
 
 
-def in_thread(frames: Iterable[TimedFrame], stop: threading.Event) -> Iterator[TimedFrame]:
-    """Produce ``frames`` in a background thread; yield them here as they arrive, until it ends or ``stop``."""
-    q: queue.Queue = queue.Queue()
-    done = object()
-    failure: list[BaseException] = []
+class InThread:
+    """Produce ``frames`` in a background thread and iterate them here, until they end or ``stop``.
 
-    def produce() -> None:
+    The ring never waits for the mapper. Should mapping fall behind by ``maxsize`` frames, the
+    oldest waiting frame is dropped (and counted in ``dropped``): latency and memory stay bounded,
+    and the mapper sees a gap, which it knows how to bridge.
+    """
+
+    def __init__(self, frames: Iterable[TimedFrame], stop: threading.Event, maxsize: int = 30) -> None:
+        self.frames, self.stop = frames, stop
+        self.dropped = 0
+        self._q: queue.Queue = queue.Queue(maxsize)
+        self._failure: list[BaseException] = []
+
+    def _produce(self) -> None:
         try:
-            for tf in frames:
-                q.put(tf)
-                if stop.is_set():
+            for tf in self.frames:
+                self._put(tf)
+                if self.stop.is_set():
                     break
         except BaseException as err:  # re-raised in the consumer: a driver error must not vanish
-            failure.append(err)
+            self._failure.append(err)
         finally:
-            q.put(done)
+            self._put(_DONE)
 
-    worker = threading.Thread(target=produce, name="frames", daemon=True)
-    worker.start()
-    while True:
-        try:
-            item = q.get(timeout=0.1)
-        except queue.Empty:
-            if stop.is_set():
+    def _put(self, item) -> None:
+        while True:
+            try:
+                self._q.put_nowait(item)
+                return
+            except queue.Full:
+                try:
+                    self._q.get_nowait()
+                    self.dropped += 1
+                except queue.Empty:
+                    pass  # the consumer took one meanwhile: there is room now
+
+    def __iter__(self) -> Iterator[TimedFrame]:
+        worker = threading.Thread(target=self._produce, name="frames", daemon=True)
+        worker.start()
+        while True:
+            try:
+                item = self._q.get(timeout=0.1)
+            except queue.Empty:
+                if self.stop.is_set():
+                    break
+                continue
+            if item is _DONE:
                 break
-            continue
-        if item is done:
-            break
-        yield item
-    stop.set()
-    worker.join(timeout=2.0)
-    if failure:
-        raise failure[0]
+            yield item
+        self.stop.set()
+        worker.join(timeout=2.0)
+        if self._failure:
+            raise self._failure[0]
+
+
+_DONE = object()  # end of the frames
 
 
 class _Recorder:

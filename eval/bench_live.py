@@ -98,7 +98,7 @@ def bench_pty(args) -> None:
     from backend.mapper import Mapper
     from egst_graph.driver import A21Driver, DriverConfig, port_links
     from egst_graph.emulator import SimulatedRobot
-    from egst_graph.live import LiveSession, in_thread
+    from egst_graph.live import InThread, LiveSession
 
     duration = args.seconds + 60.0
     bot = SimulatedRobot.create(args.world, args.seed, duration, SENSORS, t0=time.time() + 3.0)
@@ -116,7 +116,7 @@ def bench_pty(args) -> None:
     session = LiveSession(front_end(args, bot.world, bot.pose), Mapper(GEOMETRY), tmp / "out", errors=drv.stats.summary)
     t0 = time.perf_counter()
     threading.Timer(args.seconds, stop.set).start()
-    for _ in session.poses(in_thread(drv.frames(stop.is_set), stop)):
+    for _ in session.poses(InThread(drv.frames(stop.is_set), stop)):
         pass
     emulator_stop.set()
     emulator.join()

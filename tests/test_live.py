@@ -21,7 +21,7 @@ from egst_graph.a21 import SPEED_OF_SOUND
 from egst_graph.driver import A21Driver, DriverConfig
 from egst_graph.emulator import EmulatorConfig, SimulatedRobot, VirtualArray
 from egst_graph.frames import Recording, RingGeometry
-from egst_graph.live import LiveConfig, LiveSession, in_thread, latency_figures, replay_frames
+from egst_graph.live import InThread, LiveConfig, LiveSession, latency_figures, replay_frames
 from egst_graph.outputs import read_egst_bag, read_tum
 from egst_graph.sensors.ultrasonic import simulate_ultrasonic
 from eval.bench_live import LiveOracle
@@ -48,7 +48,7 @@ def test_live_end_to_end_through_pty_with_garbage_and_a_dead_sensor(tmp_path):
         cap = threading.Timer(20.0, stop.set)  # about 4 s on an idle machine (7 frames/s)
         cap.start()
         t0 = time.perf_counter()
-        for p in session.poses(in_thread(drv.frames(stop.is_set), stop), on_pose=poses.append):
+        for p in session.poses(InThread(drv.frames(stop.is_set), stop), on_pose=poses.append):
             assert np.all(np.isfinite(p.pose)) and p.latency_s >= 0
             if len(poses) == 30:
                 stop.set()
@@ -127,16 +127,14 @@ def test_outputs_are_refreshed_while_running(tmp_path):
     assert sorted(seen) == seen  # only ever growing, never a truncated file
 
 
-def test_in_thread_stops_and_passes_errors_on():
-    stop = threading.Event()
-
+def test_in_thread_stops_passes_errors_on_and_bounds_its_backlog():
     def broken():
         yield 1
         raise RuntimeError("port exploded")
 
     got = []
     with pytest.raises(RuntimeError, match="port exploded"):
-        for x in in_thread(broken(), stop):
+        for x in InThread(broken(), threading.Event()):
             got.append(x)
     assert got == [1]
 
@@ -145,12 +143,20 @@ def test_in_thread_stops_and_passes_errors_on():
             yield 0
             time.sleep(0.01)
 
-    n = 0
-    for _ in in_thread(endless(), stop2 := threading.Event()):
+    stop, n = threading.Event(), 0
+    for _ in InThread(endless(), stop):
         n += 1
         if n == 5:
-            stop2.set()
+            stop.set()
     assert n <= 7
+
+    slow = InThread(range(200), threading.Event(), maxsize=10)
+    seen = []
+    for x in slow:
+        seen.append(x)
+        time.sleep(0.002 if x else 0.2)  # the first step is slow: the producer runs ahead meanwhile
+    assert seen[-1] == 199 and slow.dropped == 200 - len(seen) > 0
+    assert seen == sorted(seen)  # the oldest went, the order stayed
 
 
 def test_latency_figures_show_growth():
