@@ -30,19 +30,22 @@ def key(i: int) -> int:
     return gtsam.symbol("x", int(i))
 
 
-def noise_model(cov: np.ndarray, kernel: Kernel = "none", width: float = 1.0) -> gtsam.noiseModel.Base:
+def noise_model(cov: np.ndarray, kernel: Kernel = "none", width: float = 1.0,
+                max_condition: float = 1e8) -> gtsam.noiseModel.Base:
     """Gaussian noise of a 3x3 covariance, optionally wrapped in a robust M-estimator.
 
-    The covariance is symmetrised and its eigenvalues clipped to [1e-10, 1e6], so a network that
-    predicts an almost singular or absurd covariance cannot make the system indeterminant.
-    ``width`` is the kernel's threshold in standard deviations (whitened units).
+    The covariance is symmetrised and its eigenvalues clipped to [1e-10, 1e6] and to at least
+    ``1/max_condition`` of the largest, so a network (or a scan matcher) that predicts an almost
+    singular or absurd covariance cannot make the system indeterminant. ``width`` is the kernel's
+    threshold in standard deviations (whitened units).
     """
     cov = np.asarray(cov, float)
     if cov.shape != (3, 3) or not np.all(np.isfinite(cov)):
         raise ValueError(f"covariance must be a finite 3x3 matrix, got shape {cov.shape}: {cov.tolist()}")
     cov = 0.5 * (cov + cov.T)
     w, v = np.linalg.eigh(cov)
-    cov = (v * np.clip(w, 1e-10, 1e6)) @ v.T
+    w = np.clip(w, 1e-10, 1e6)
+    cov = (v * np.maximum(w, w.max() / max_condition)) @ v.T
     gaussian = gtsam.noiseModel.Gaussian.Covariance(cov)
     if kernel == "none":
         return gaussian

@@ -1,7 +1,9 @@
-"""Speed of the whole mapping run on a long recording, on one CPU core.
+"""Speed of the whole mapping run on a long recording, on one CPU core; and the ablation.
 
     .venv/bin/python eval/bench_backend.py [--minutes 30] [--world paper-room] [--seed 0]
-                                           [--model PATH | --oracle] [--config YAML] [--out DIR]
+                                           [--model PATH] [--config YAML] [--out DIR]
+    .venv/bin/python eval/bench_backend.py --ablation [--worlds paper-room,l-room,corridor]
+                                           [--seeds 200000,200001] [--minutes 2] [--model PATH]
 
 Simulates the recording (3 Hz ring), runs ``egst map``'s pipeline over it (the oracle-with-noise
 front end by default, or a trained model) pinned to one core, and prints per stage the median,
@@ -28,15 +30,79 @@ from egst_graph.pipeline import MappingRun, RunInfo, mapper_config
 from egst_graph.simulate import simulate
 
 
+VARIANTS = {  # name: mapper_config switches
+    "none": dict(backend="none"),
+    "graph": dict(scan_to_map=False, echo=False, loops=False),
+    "graph+echo": dict(scan_to_map=False, loops=False),
+    "graph+s2m": dict(echo=False, loops=False),
+    "graph+s2m+echo": dict(loops=False),
+    "graph+s2m+loops": dict(echo=False),
+    "graph+s2m+echo+loops": dict(),
+}
+
+
+def front_end(args, truth, ring, seed: int = 0):
+    """The learned front end from ``args.model``, or the oracle-with-noise one on the truth."""
+    model = args.model
+    if model is None:
+        return OracleFrontEnd(truth, ring, tuple(args.rel_sigmas), args.range_sigma, args.drop, seed=seed)
+    import torch
+
+    from frontend.inference import FrontEnd
+
+    torch.set_num_threads(1)
+    front = FrontEnd.load(model)
+    front.check_geometry(ring, "simulated recording")
+    return front
+
+
+def ablation(args) -> None:
+    import json
+
+    results: dict[str, list[tuple[float, float]]] = {v: [] for v in VARIANTS}
+    names = []
+    for world in args.worlds.split(","):
+        for seed in (int(s) for s in args.seeds.split(",")):
+            rec, truth = simulate(SimConfig(world=world, duration=60.0 * args.minutes, seed=seed))
+            names.append(f"{world}/{seed}")
+            for variant, switches in VARIANTS.items():
+                out = Path(args.out) / "ablation" / world / str(seed) / variant
+                run = MappingRun(front_end(args, truth, rec.ring, seed), Mapper(rec.ring, mapper_config(**switches)),
+                                 out, RunInfo(rec.source), {}, truth=truth, flush_frames=0)
+                run.run(rec.frames(), rec.ring)
+                m = json.loads((out / "metrics.json").read_text())
+                results[variant].append((m["trajectory"]["ate_m"], m["map"]["f1"]))
+                print(f"{names[-1]:24s} {variant:22s} ATE {m['trajectory']['ate_m']:.3f} m  "
+                      f"map F1 {m['map']['f1']:.3f}", flush=True)
+    print(f"\n{'variant':22s} " + " ".join(f"{n:>22s}" for n in names) + f" {'mean':>14s}")
+    for variant, rows in results.items():
+        cells = " ".join(f"{a:8.3f} m / {f:5.3f}     " for a, f in rows)
+        ate, f1 = np.mean([r[0] for r in rows]), np.mean([r[1] for r in rows])
+        print(f"{variant:22s} {cells} {ate:6.3f} m / {f1:5.3f}")
+    oracle = (f"oracle-with-noise: range sigma {args.range_sigma} m, {args.drop:.0%} beams dropped, "
+              f"relative pose sigmas {args.rel_sigmas}")
+    print(f"(ATE m / map F1@0.10; {args.minutes:g} min each; front end: {args.model or oracle})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--minutes", type=float, default=30.0)
+    ap.add_argument("--minutes", type=float, default=None, help="recording length (default 30, ablation 2)")
     ap.add_argument("--world", default="paper-room")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--model", default=None, help="a trained front end (default: the oracle-with-noise one)")
     ap.add_argument("--config", default=None, help="back-end YAML (default: built-in)")
     ap.add_argument("--out", default="/tmp/egst_bench_backend")
+    ap.add_argument("--range-sigma", type=float, default=0.05, help="oracle: scan range noise, m")
+    ap.add_argument("--drop", type=float, default=0.3, help="oracle: fraction of beams dropped")
+    ap.add_argument("--rel-sigmas", type=float, nargs=3, default=(0.03, 0.03, 0.02), help="oracle: x y yaw per frame")
+    ap.add_argument("--ablation", action="store_true")
+    ap.add_argument("--worlds", default="paper-room,l-room,corridor")
+    ap.add_argument("--seeds", default="200000,200001")
     args = ap.parse_args()
+    if args.ablation:
+        args.minutes = args.minutes or 2.0
+        return ablation(args)
+    args.minutes = args.minutes or 30.0
 
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # SPEC: one CPU core
@@ -44,15 +110,7 @@ def main() -> None:
     rec, truth = simulate(SimConfig(world=args.world, duration=60.0 * args.minutes, seed=args.seed))
     frames = rec.frames()
     print(f"simulated {args.minutes:g} min of {args.world}: {len(frames)} frames in {time.perf_counter() - t0:.0f} s")
-    if args.model:
-        import torch
-
-        from frontend.inference import FrontEnd
-
-        torch.set_num_threads(1)
-        front = FrontEnd.load(args.model)
-    else:
-        front = OracleFrontEnd(truth, rec.ring)
+    front = front_end(args, truth, rec.ring)
     cfg = mapper_config(args.config)
     mapper = Mapper(rec.ring, cfg)
     run = MappingRun(front, mapper, Path(args.out), RunInfo(rec.source), cfg.model_dump(mode="json"),
