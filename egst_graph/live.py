@@ -104,11 +104,13 @@ def replay_frames(rec: Recording, rate: float = 1.0, stop: Callable[[], bool] | 
     us = rec.ultrasonic
     t_bag, t_wall = frames[0].stamp, time.perf_counter()
     lo = 0
+    stopped = stop or (lambda: False)
     for f in frames:
-        if stop is not None and stop():
+        due = t_wall + (f.stamp - t_bag) / rate if rate > 0 else 0.0
+        while (wait := due - time.perf_counter()) > 0 and not stopped():
+            time.sleep(min(wait, 0.1))  # in small steps: a gap in the bag must not delay Ctrl-C
+        if stopped():
             return
-        if rate > 0:
-            time.sleep(max(0.0, t_wall + (f.stamp - t_bag) / rate - time.perf_counter()))
         hi = int(np.searchsorted(us.stamps, f.stamp, side="right"))
         echoes = RangeStream(us.stamps[lo:hi], us.sensor[lo:hi], us.ranges[lo:hi])
         lo = hi
