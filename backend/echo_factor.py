@@ -37,7 +37,7 @@ class EchoModel:
 
     def __init__(self, geometry: RingGeometry, incidence_deg: float = 30.0, sigma: float = 0.05,
                  huber: float = 2.0, iterations: int = 5, min_readings: int = 4,
-                 max_step: tuple[float, float] = (0.05, 0.03), candidates: int = 32, margin: float = 0.3) -> None:
+                 max_step: tuple[float, float] = (0.05, 0.03), candidates: int = 16, margin: float = 0.3) -> None:
         self.geometry = geometry
         self.cos_incidence = np.cos(np.radians(incidence_deg))
         self.sigma = sigma  # m: reading noise plus map error, the floor of the residual spread

@@ -88,7 +88,8 @@ class LoopCloser:
 
     def _thin(self, points: np.ndarray) -> np.ndarray:
         """One point per voxel: the fractions below then measure wall length, not beam density."""
-        _, first = np.unique(np.floor(points / self.voxel_size).astype(np.int64), axis=0, return_index=True)
+        cell = np.floor(points / self.voxel_size).astype(np.int64)
+        _, first = np.unique(cell[:, 0] * 1_000_003 + cell[:, 1], return_index=True)
         return points[np.sort(first)]
 
     def add(self, index: int, submap: np.ndarray, pose: np.ndarray) -> None:

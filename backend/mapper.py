@@ -71,6 +71,7 @@ class EchoConfig(_Section):
     sigma: float = Field(0.05, gt=0.0, le=2.0, description="m: reading noise plus map error")
     huber: float = Field(2.0, gt=0.0, le=100.0, description="Huber threshold, sigmas")
     min_readings: int = Field(5, ge=3, le=64)
+    iterations: int = Field(3, ge=1, le=50, description="Gauss-Newton steps")
     cov_scale: float = Field(1.0, gt=0.0, le=1e4)
     gate: float = Field(0.99, gt=0.0, lt=1.0)
 
@@ -168,7 +169,7 @@ class Mapper:
         self.local_map = LocalMap(s.voxel_size, s.radius, s.points_per_voxel)
         self.matcher = ScanMatcher(s.max_correspondence, s.kernel, min_points=s.min_points, min_sigma=s.min_sigma)
         self.echo = EchoModel(geometry, c.echo.incidence_deg, c.echo.sigma, c.echo.huber,
-                              min_readings=c.echo.min_readings)
+                              iterations=c.echo.iterations, min_readings=c.echo.min_readings)
         lp = c.loops
         self.loops = LoopCloser(self.matcher, max_range=geometry.max_range, min_separation=lp.min_separation,
                                 search_radius=lp.search_radius, max_descriptor_distance=lp.max_descriptor_distance,
@@ -248,7 +249,8 @@ class Mapper:
         r, c = np.asarray(fs.scan, float), np.asarray(fs.confidence, float)
         ok = np.isfinite(r) & (r > 0) & (r <= self.geometry.max_range) & (c >= s.min_confidence)
         pts = np.stack([r[ok] * np.cos(self.angles[ok]), r[ok] * np.sin(self.angles[ok])], axis=1)
-        _, first = np.unique(np.floor(pts / s.voxel_size).astype(np.int64), axis=0, return_index=True)
+        cell = np.floor(pts / s.voxel_size).astype(np.int64)
+        _, first = np.unique(cell[:, 0] * 1_000_003 + cell[:, 1], return_index=True)  # one id per voxel
         return pts[first], c[ok][first]
 
     def _graph_step(self, k: int, fs: FrontendStep, rel: np.ndarray, rel_cov: np.ndarray, pts: np.ndarray,

@@ -33,6 +33,7 @@ echo:                     # the 12 raw readings fitted to the map through the co
   sigma: 0.05             # m: reading noise plus map error
   huber: 2.0              # sigmas
   min_readings: 5
+  iterations: 3           # Gauss-Newton steps
   cov_scale: 1.0
   gate: 0.99
 
