@@ -93,21 +93,31 @@ class EchoModel:
 
     def _candidates(self, pose: np.ndarray, mounts: np.ndarray, points: np.ndarray,
                     normals: Callable[[np.ndarray], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """Per-sensor candidates ``(N, C, 2)`` and their normals: the ``candidates`` nearest points
-        inside a cone ``margin`` wider (rad and m) than the true one at ``pose``. Gauss-Newton
-        steps then scan only these, and normals are needed only for them. Padding never answers."""
+        """Per-sensor candidates ``(N, C, 2)`` and their normals: the nearest points that answer
+        at ``pose``, and the nearest that would answer a cone ``margin`` wider (rad and m, and in
+        incidence). Gauss-Newton steps then scan only these. Padding never answers."""
         g, margin = self.geometry, self.margin
-        _, dist, along = self._rays(pose, mounts, points[None])
+        v, dist, along = self._rays(pose, mounts, points[None])
         loose = ((along >= np.cos(min(0.5 * g.fov + margin, np.pi)) * dist) & (dist >= g.min_range - margin)
                  & (dist <= g.max_range + margin))
-        dist = np.where(loose, dist, np.inf)
-        c = min(self.candidates, len(points))
-        order = np.argpartition(dist, c - 1, axis=1)[:, :c]
-        keep = np.isfinite(np.take_along_axis(dist, order, axis=1))
+        near = np.flatnonzero(loose.any(axis=0))  # normals only for points some cone may hear
+        nrm_all = np.zeros_like(points)
+        if len(near):
+            nrm_all[near] = normals(near)
+        cos_loose = np.cos(min(np.arccos(self.cos_incidence) + margin, 0.5 * np.pi))
+        dot = np.abs(np.sum(v * nrm_all[None], axis=-1))
+        strict = (along >= np.cos(0.5 * g.fov) * dist) & (dot >= self.cos_incidence * dist)
+        # half the candidates answer at the guess, half are the nearest that might after a step
+        c = min(self.candidates // 2, len(points))
+        order, keep = [], []
+        for ok in (loose & strict, loose & (dot >= cos_loose * dist)):
+            d = np.where(ok, dist, np.inf)
+            o = np.argpartition(d, c - 1, axis=1)[:, :c]
+            order.append(o)
+            keep.append(np.isfinite(np.take_along_axis(d, o, axis=1)))
+        order, keep = np.concatenate(order, axis=1), np.concatenate(keep, axis=1)
         pts = np.where(keep[..., None], points[order], np.array([1e9, 1e9]))
-        nrm = np.tile([1.0, 0.0], (*order.shape, 1))
-        if keep.any():
-            nrm[keep] = normals(order[keep])
+        nrm = np.where(keep[..., None], nrm_all[order], np.array([1.0, 0.0]))
         return pts, nrm
 
     def fit(self, readings: np.ndarray, guess: np.ndarray, points: np.ndarray,

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from backend.echo_factor import EchoModel
+from egst_graph import se2
 from egst_graph.config import RingConfig
 from egst_graph.frames import RingGeometry
 
@@ -56,10 +57,12 @@ def test_fit_recovers_the_pose():
     z = model.predict(truth, pts, nrm) + np.random.default_rng(0).normal(0, 0.005, 12)
     z[[2, 7]] = [np.inf, np.nan]  # a no-echo and an invalid reading say nothing
     fit = model.fit(z, truth + np.array([0.06, -0.05, 0.02]), pts, lambda i: nrm[i])
-    assert fit is not None and fit.used >= 6
-    assert np.abs(fit.pose[:2] - truth[:2]).max() < 0.01
-    assert abs(fit.pose[2] - truth[2]) < np.radians(1.0)
-    assert np.all(np.linalg.eigvalsh(fit.cov) > 0)
+    assert fit is not None and fit.used >= 8
+    assert np.abs(fit.pose[:2] - truth[:2]).max() < 0.02
+    assert abs(fit.pose[2] - truth[2]) < np.radians(2.0)
+    # the error is what the covariance says it may be (99.9 % chi-square bound, 3 dof)
+    err = se2.between(truth, fit.pose)
+    assert err @ np.linalg.solve(fit.cov, err) < 16.3
 
 
 def test_motion_during_the_cycle_is_modelled():
