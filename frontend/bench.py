@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -23,7 +24,8 @@ import torch
 from eval.metrics import chamfer_mhd, consistency, scan_errors, scan_points
 from frontend.baselines import classical_scans, kiss_icp_motions, raw_points
 from frontend.data import PAPER_FAMILY, DataConfig, FrameData, build_split
-from frontend.inference import FrontEnd, rollout
+from frontend.checkpoint import model_paths
+from frontend.inference import DEFAULT_MODEL, FrontEnd, rollout
 
 GROUPS = {"paper-room family": PAPER_FAMILY,
           "varied worlds": ("l-room", "corridor", "doorway", "cylinders", "clutter")}
@@ -58,8 +60,11 @@ def _raw_numbers(data: FrameData, geometry) -> dict[str, float]:
 def _motion_numbers(pred: np.ndarray, data: FrameData, cov: np.ndarray | None = None) -> dict[str, float]:
     valid = data.index > 0
     e = pred[valid] - data.motion_true[valid]
-    out = {"translation_mm": float(1000 * np.median(np.hypot(e[:, 0], e[:, 1]))),
-           "yaw_deg": float(np.degrees(np.median(np.abs(np.angle(np.exp(1j * e[:, 2]))))))}
+    trans, yaw = 1000 * np.hypot(e[:, 0], e[:, 1]), np.degrees(np.abs(np.angle(np.exp(1j * e[:, 2]))))
+    # Means as well as medians: the robot often drives without turning, so "no rotation" has a
+    # median yaw error of zero and only the mean shows what the turns cost.
+    out = {"translation_mm": float(np.median(trans)), "translation_mm_mean": float(np.mean(trans)),
+           "yaw_deg": float(np.median(yaw)), "yaw_deg_mean": float(np.mean(yaw))}
     if cov is not None:
         c = consistency(pred[valid], cov[valid], data.motion_true[valid])
         out.update(nees=c.nees_mean, inside_95=c.inside_95)
@@ -113,31 +118,46 @@ def bench(models: dict[str, FrontEnd], sets: dict[str, FrameData]) -> dict[str, 
 
 
 def print_report(report: dict[str, dict]) -> None:
-    cols = ["chamfer_m", "mhd_m", "range_mae_m", "beams_reported", "translation_mm", "yaw_deg", "nees", "inside_95"]
+    cols = ["chamfer_m", "mhd_m", "range_mae_m", "beams_reported", "translation_mm", "translation_mm_mean",
+            "yaw_deg", "yaw_deg_mean", "nees", "inside_95"]
+    heads = ["Chamfer m", "MHD m", "MAE m", "reported", "trans mm", "(mean)", "yaw deg", "(mean)", "NEES", "in 95%"]
     for name, block in report.items():
-        print(f"\n## {name} ({block['recordings']} recordings, {block['frames']} frames)")
-        print(f"{'':34s}" + "".join(f"{c:>15s}" for c in cols))
+        print(f"\n## {name} ({block['recordings']} recordings, {block['frames']} frames; medians over frames)")
+        print(f"{'':30s}" + "".join(f"{h:>10s}" for h in heads))
         for row, vals in block["rows"].items():
-            print(f"{row:34s}" + "".join(f"{vals[c]:15.3f}" if c in vals else f"{'':15s}" for c in cols))
+            print(f"{row[:30]:30s}" + "".join(f"{vals[c]:10.3f}" if c in vals else f"{'':10s}" for c in cols))
 
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description="held-out benchmark of front-end models")
-    p.add_argument("--model", action="append", default=None, help="model file (repeat); default: shipped model")
+    p.add_argument("--model", action="append", default=None,
+                   help="[NAME=]model file (repeat); default: the shipped model")
     p.add_argument("--seeds", type=int, default=3, help="test world seeds per world and group")
     p.add_argument("--cache", default="runs/cache")
     p.add_argument("--json", default=None, help="also write the numbers here")
+    p.add_argument("--record", action="store_true",
+                   help="store the numbers in the first model's JSON (key 'heldout'), as the shipped model has them")
     a = p.parse_args(argv)
-    paths = a.model or [None]
-    models = {(str(m) if m else "default"): FrontEnd.load(m) for m in paths}
+    specs = [m.split("=", 1) if "=" in m else [m, m] for m in (a.model or ["default=" + str(DEFAULT_MODEL)])]
+    models = {name: FrontEnd.load(path) for name, path in specs}
     sets = test_sets(a.seeds, a.cache)
     timing = {n: inference_ms(f) for n, f in models.items()}
     report = bench(models, sets)
     print_report(report)
     for n, t in timing.items():
         print(f"\n{n}: inference {t['median_ms']:.2f} ms per frame median ({t['p95_ms']:.2f} p95), batch 1, 1 thread")
+    numbers = {"command": "python -m frontend.bench " + " ".join(argv if argv is not None else sys.argv[1:]),
+               "test_seeds_per_world": a.seeds, "groups": report, "inference": timing}
     if a.json:
-        Path(a.json).write_text(json.dumps({"groups": report, "inference": timing}, indent=2) + "\n")
+        Path(a.json).write_text(json.dumps(numbers, indent=2) + "\n")
+    if a.record:
+        info = model_paths(specs[0][1])[1]
+        meta = json.loads(info.read_text())
+        meta["heldout"] = numbers
+        tmp = info.with_suffix(".tmp")
+        tmp.write_text(json.dumps(meta, indent=2) + "\n")
+        tmp.replace(info)
+        print(f"recorded in {info}")
 
 
 if __name__ == "__main__":

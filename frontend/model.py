@@ -12,8 +12,11 @@ One frame's path through it (batch axis first everywhere):
    A distribution, not a mean: regressing a many-valued answer with MSE gives blobs
    (FEASIBILITY), the mode of a distribution keeps corners and boxes.
 3. :class:`PoseHead`: a circular 1-D CNN over the previous and current generated scans plus an
-   MLP over the raw (K+1)-frame window and the known motions gives the motion since the
-   previous frame and a full 3x3 covariance (Cholesky factor) in Pose2 tangent order (x, y, yaw).
+   MLP over the raw (K+1)-frame window gives the motion since the previous frame and a full 3x3
+   covariance (Cholesky factor) in Pose2 tangent order (x, y, yaw). It is deliberately *not*
+   given its own earlier motions: with them it learns constant velocity from the (perfect)
+   training labels and, fed its own estimates in a live run, drifts towards zero motion
+   (measured: 15 mm per frame with true past motions, 83 mm closed loop, zero motion 88 mm).
 """
 
 from __future__ import annotations
@@ -222,22 +225,22 @@ class PoseHead(nn.Module):
         )
         n_cells = SCAN_BEAMS // self.SCAN_POOL // 12
         w, n = cfg.window + 1, geometry.n_sensors
-        n_in = 2 * c * n_cells + w * n * (N_STATES + 2) + (cfg.window - 1) * 3
+        n_in = 2 * c * n_cells + w * n * (N_STATES + 2)
         h = cfg.pose_hidden
         self.mlp = nn.Sequential(nn.Linear(n_in, h), nn.GELU(), nn.Linear(h, h), nn.GELU(), nn.Linear(h, 9))
         self.register_buffer("scale", torch.tensor([cfg.pose_scale_xy, cfg.pose_scale_xy, cfg.pose_scale_yaw]))
         self.register_buffer("tril", torch.tril_indices(3, 3, -1))
 
     def forward(self, prev: ScanOutput, cur: ScanOutput, state: torch.Tensor, rng: torch.Tensor,
-                age: torch.Tensor, motion: torch.Tensor) -> PoseOutput:
-        """Scans of frames K-1 and K, the raw ``(B, K+1, N)`` window, known motions ``(B, K-1, 3)``."""
+                age: torch.Tensor) -> PoseOutput:
+        """Scans of frames K-1 and K and the raw ``(B, K+1, N)`` window."""
         # The scans are inputs here, not something the pose loss may reshape.
         scans = torch.stack([prev.mean_range().detach() / self.max_range, prev.confidence.detach(),
                              cur.mean_range().detach() / self.max_range, cur.confidence.detach()], dim=1)
         scans = F.avg_pool1d(scans, self.SCAN_POOL)
         onehot = F.one_hot(state.long(), N_STATES).to(rng.dtype)
         window = torch.cat([onehot, (rng / self.max_range)[..., None], (age / MAX_AGE)[..., None]], -1)
-        x = torch.cat([self.cnn(scans).flatten(1), window.flatten(1), (motion / self.scale).flatten(1)], 1)
+        x = torch.cat([self.cnn(scans).flatten(1), window.flatten(1)], 1)
         out = self.mlp(x)
         b = out.shape[0]
         chol = torch.diag_embed(torch.exp(out[:, 3:6].clamp(-7.0, 3.0)))
@@ -275,7 +278,7 @@ class FrontendNet(nn.Module):
         scans = self.generator(*both, torch.cat([motion[:, :k - 2], motion[:, 1:]], 0))
         prev = ScanOutput(scans.hit_logit[:b], scans.range_logits[:b], scans.bin_centres)
         cur = ScanOutput(scans.hit_logit[b:], scans.range_logits[b:], scans.bin_centres)
-        return FrontendOutput(prev, cur, self.pose_head(prev, cur, state, rng, age, motion))
+        return FrontendOutput(prev, cur, self.pose_head(prev, cur, state, rng, age))
 
     def step(self, state: torch.Tensor, rng: torch.Tensor, age: torch.Tensor, motion: torch.Tensor,
              prev: ScanOutput | None) -> FrontendOutput:
@@ -285,7 +288,7 @@ class FrontendNet(nn.Module):
         cur = self.generator(state[:, 1:], rng[:, 1:], age[:, 1:], motion[:, 1:])
         if prev is None:
             prev = self.generator(state[:, :k], rng[:, :k], age[:, :k], motion[:, :k - 2])
-        return FrontendOutput(prev, cur, self.pose_head(prev, cur, state, rng, age, motion))
+        return FrontendOutput(prev, cur, self.pose_head(prev, cur, state, rng, age))
 
 
 def paper_pose_form(rel_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
