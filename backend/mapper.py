@@ -21,7 +21,7 @@ runs batch Levenberg-Marquardt and rebuilds the occupancy grid at the optimised 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import gtsam
@@ -137,7 +137,6 @@ class Counters:
     loops_rejected: int = 0
     indeterminant: int = 0
     gaps: int = 0
-    extra: dict[str, int] = field(default_factory=dict)
 
 
 def _log(pose: np.ndarray) -> np.ndarray:
@@ -265,14 +264,16 @@ class Mapper:
             g.add_pose(k, guess)
             g.add_between(k - 1, k, rel, rel_cov, o.kernel, o.kernel_width)
             with self.timer.stage("scan_to_map"):
-                guess = self._scan_to_map(k, prev, guess, rel, rel_cov, pts, w, events)
+                guess = self._scan_to_map(k, prev, guess, rel, rel_cov, pts, w)
             with self.timer.stage("echo"):
-                self._echo(k, prev, guess, rel, rel_cov, fs.frame, events)
+                self._echo(k, prev, guess, rel, rel_cov, fs.frame)
         with self.timer.stage("isam2"):
             try:
                 event = g.update()
             except IndeterminantSystem as err:
-                event = f"{err}; pose kept at its prediction"
+                self.counters.indeterminant += 1
+                events.append(f"{err}; pose kept at its prediction, retried with the next frame")
+                return g.pose(k), self.odom_covs[-1]
             if event is not None:
                 self.counters.indeterminant += 1
                 events.append(event)
@@ -290,7 +291,7 @@ class Mapper:
         self.graph.add_between(k - 1, k, measured, cov)
         return True
 
-    def _scan_to_map(self, k, prev, guess, rel, rel_cov, pts, w, events) -> np.ndarray:
+    def _scan_to_map(self, k, prev, guess, rel, rel_cov, pts, w) -> np.ndarray:
         s = self.cfg.scan_to_map
         if not s.enabled or k < s.warmup_frames:
             return guess
@@ -305,7 +306,7 @@ class Mapper:
         self.counters.scan_to_map_gated += 1
         return guess
 
-    def _echo(self, k, prev, guess, rel, rel_cov, frame, events) -> None:
+    def _echo(self, k, prev, guess, rel, rel_cov, frame) -> None:
         e = self.cfg.echo
         if not e.enabled or k < self.cfg.scan_to_map.warmup_frames:
             return

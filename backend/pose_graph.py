@@ -141,7 +141,8 @@ class PoseGraph:
 
         Returns None, or a sentence saying how an indeterminant system was recovered from (weak
         priors on the new poses and a rebuild from the whole graph). Raises
-        :class:`IndeterminantSystem` if even that fails; the previous estimate is kept.
+        :class:`IndeterminantSystem` if even that fails; the previous estimate is kept and the new
+        factors and values wait for the next update.
         """
         if not self.incremental:
             self._new_graph, self._new_values = gtsam.NonlinearFactorGraph(), gtsam.Values()
@@ -157,7 +158,13 @@ class PoseGraph:
         except RuntimeError as err:
             if not _is_indeterminant(err):
                 raise
-            return self._rebuild_anchored(new_values, str(err).strip().splitlines()[:2])
+            try:
+                return self._rebuild_anchored(new_values, str(err).strip().splitlines()[:2])
+            except IndeterminantSystem:
+                # keep them for the next update, which may bring what constrains them
+                self._new_graph.push_back(new_graph)
+                self._new_values.insert(new_values)
+                raise
 
     def _isam_update(self, isam: gtsam.ISAM2, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                      extra: int) -> None:

@@ -195,7 +195,7 @@ class MappingRun:
                          "gtsam": version("gtsam"), "kiss-icp": version("kiss-icp"),
                          "python": platform.python_version()},
             "timings": timings, "wall_s": time.time() - self.start,
-            "counters": {k: v for k, v in vars(m.counters).items() if k != "extra"},
+            "counters": vars(m.counters),
             "events": self.events + m.events, "outputs": outputs + ["run.json"], **self.info.extra,
         }
 

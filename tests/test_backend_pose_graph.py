@@ -141,3 +141,22 @@ def test_real_g2o_graph():
     s = solve_incremental(edges, poses)
     assert (s.poses, s.edges) == (808, 827)
     assert s.final_error < 1e-6 * s.initial_error  # from 3.5e9 down to tens
+
+
+def test_hopeless_system_raises_and_keeps_the_prediction():
+    import gtsam
+
+    from backend.pose_graph import IndeterminantSystem
+
+    g = PoseGraph()
+    g.add_pose(0, np.zeros(3))
+    g.add_prior(0, np.zeros(3), np.eye(3) * 1e-4)
+    g.update()
+    g.add_pose(1, np.array([1.0, 0, 0]))
+    # numerically hopeless information (1e40 next to 0): even weak priors cannot save it
+    g.add_factor(gtsam.BetweenFactorPose2(key(0), key(1), gtsam.Pose2(1, 0, 0),
+                                          gtsam.noiseModel.Diagonal.Precisions([1e40, 1e-40, 0.0])))
+    with pytest.raises(IndeterminantSystem, match="weak priors"):
+        g.update()
+    assert g.pose(1) == pytest.approx([1.0, 0, 0])  # the prediction, nothing lost
+    assert g.pose(0) == pytest.approx([0.0, 0, 0], abs=1e-9)
