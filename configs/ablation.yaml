@@ -7,9 +7,9 @@
 # validation 100000.., test 200000..); the run refuses a seed that the model's model.json says it
 # trained or calibrated on.
 recordings:
-  - {world: paper-room, seed: 300001, duration: 60}
-  - {world: series-2, seed: 300002, duration: 60}
-  - {world: l-room, seed: 300003, duration: 60}
+  - {world: paper-room, seed: 300001, duration: 45}
+  - {world: series-2, seed: 300002, duration: 45}
+  - {world: l-room, seed: 300003, duration: 45}
 
 frontend: default               # the shipped model egst_graph/models/default; or a model path; or oracle
 mapper: configs/map_default.yaml
@@ -28,8 +28,11 @@ rows:                           # method: the conditions it runs in (table order
   no-loops: [clean]
 
 lidar:                          # eval.lidar_baseline.BaselineConfig; defaults unless set here
-  loop_every: 10                # loop closure tried every 10 scans (1 s) against the nearest submap: a third
-  loop_candidates: 1            # of the default's compute, same ATE within 1 mm on a 60 s room run (see below)
+  loop_every: 10                # loop closure tried every 10 scans against the nearest submap (default: every
+  loop_candidates: 1            # 5 against 2): in a 60 s paper room, ATE 25.3 mm against 23.7 mm, less compute
+
+lidar_scan_every: 2             # one LiDAR scan in 2 (5 Hz): in a 40 s L-room, ATE 23.8 mm and F1 0.961
+                                # against 24.9 mm and 0.952 with every scan, for half the compute
 
 sonar:
   resolution: 0.05              # m, as the back end's grid

@@ -10,14 +10,15 @@ mapper: configs/map_default.yaml
 
 rows:
   truth: [clean]
-  lidar: [clean, foam]          # foam: the same room with dark foam walls, which the LiDAR cannot see
+  lidar: [clean, glass]         # glass: the same room with a quarter of its walls glass, which the LiDAR sees through
   sonar-cone: [clean]
   paper: [clean]
-  full: [clean, foam]
+  full: [clean, glass]
 
-lidar:
+lidar:                          # as configs/ablation.yaml: a third of the LiDAR baseline's compute
   loop_every: 10
   loop_candidates: 1
+lidar_scan_every: 2
 
 figures:
   enabled: true

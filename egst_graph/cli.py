@@ -294,7 +294,8 @@ def ablate(
     """The ablation / comparison table: every method on the same held-out simulated recordings."""
     from pathlib import Path
 
-    from eval.ablation import load_config, print_table, run_ablation
+    from eval.ablation import load_config, run_ablation
+    from eval.ablation_table import print_table
 
     if (Path(out) / "per_recording.json").exists():  # before running: a finished table must not be lost
         fail(f"{out}: holds an ablation already; choose another --out")
@@ -303,7 +304,7 @@ def ablate(
         rows, _ = run_ablation(cfg, out, config, progress=True)
     except (ValueError, OSError) as err:  # ConfigError, AblationError, ModelFileError, no such file
         fail(str(err))
-    print_table(rows, f"Ablation ({len(cfg.recordings)} held-out recordings)")
+    print_table(rows, f"Ablation: {len(cfg.recordings)} held-out recording(s)")
     typer.echo(f"wrote {out}/ablation.md, ablation.csv, per_recording.json, figures/ and runs/")
 
 
@@ -314,12 +315,12 @@ def demo(
 ) -> None:
     """The paper's comparison in a few minutes: its room (series I and II), the full system with the
     shipped model against the LiDAR baseline; table and figures into --out."""
-    from eval.ablation import print_table
+    from eval.ablation_table import print_table
     from eval.demo import run_demo
 
     try:
-        rows, wall = run_demo(out, config)
+        rows, wall, cpu = run_demo(out, config)
     except (ValueError, OSError) as err:  # DemoError (no shipped model), ConfigError, ModelFileError
         fail(str(err))
     print_table(rows, "EGST-Graph demo: the paper's room, series I and II")
-    typer.echo(f"wrote {out}/ablation.md, ablation.csv, figures/ in {wall / 60:.1f} min")
+    typer.echo(f"wrote {out}/ablation.md, ablation.csv, figures/ in {wall / 60:.1f} min ({cpu / 60:.1f} min of CPU)")

@@ -16,9 +16,6 @@
 
 from __future__ import annotations
 
-import csv
-import io
-import platform
 import time
 from collections.abc import Callable
 from contextlib import nullcontext
@@ -27,11 +24,12 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from egst_graph import se2
 from egst_graph.config import SimConfig, _Section, build, load_yaml
-from egst_graph.frames import FrontendStep, PoseStream, Recording, RingGeometry, Truth, UltrasonicFrame, scan_angles
+from egst_graph.frames import FrontendStep, PoseStream, Recording, Truth, UltrasonicFrame, scan_angles
+from eval.ablation_table import Row, csv_text, markdown
 from eval.lidar_baseline import BaselineConfig
 
 Condition = Literal["clean", "smoke", "glass", "foam", "metal"]
@@ -48,13 +46,25 @@ class AblationError(ValueError):
 
 
 class RecordingSpec(_Section):
-    world: str = Field(..., description="a world name of egst_graph.worlds (paper-room, series-1, ...)")
-    seed: int = Field(..., ge=0, description="world, trajectory and noise seed; must be one no model trained on")
+    """A recording to simulate (world, seed, duration), or a bag with its truth sidecar."""
+
+    world: str | None = Field(None, description="a world name of egst_graph.worlds (paper-room, series-1, ...)")
+    seed: int | None = Field(None, ge=0, description="world, trajectory and noise seed; one no model trained on")
     duration: float = Field(60.0, gt=5.0, le=3600.0, description="simulated seconds")
+    bag: str | None = Field(None, description="instead: a bag with its truth sidecar (e.g. egst carmen-to-bag)")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> "RecordingSpec":
+        if (self.bag is None) == (self.world is None or self.seed is None):
+            raise ValueError("give either world and seed (a simulation) or bag (a recording), not both")
+        return self
 
     @property
     def name(self) -> str:
-        return f"{self.world}-{self.seed}"
+        return Path(self.bag).name if self.bag else f"{self.world}-{self.seed}"
+
+    def describe(self) -> str:
+        return f"bag {self.bag}" if self.bag else f"{self.world} seed {self.seed} ({self.duration:g} s)"
 
 
 class SonarConfig(_Section):
@@ -84,6 +94,8 @@ class AblationConfig(_Section):
     rows: dict[MethodName, tuple[Condition, ...]] = Field(default_factory=lambda: dict(DEFAULT_ROWS),
                                                           description="method: the conditions it runs in")
     lidar: BaselineConfig = BaselineConfig()
+    lidar_scan_every: int = Field(1, ge=1, le=100, description="the LiDAR baseline takes every n-th scan "
+                                  "(1 = all, 10 Hz; 2 = 5 Hz, half the compute)")
     sonar: SonarConfig = SonarConfig()
     figures: FigureConfig = FigureConfig()
 
@@ -117,6 +129,7 @@ class FrontEnds:
             path = DEFAULT_MODEL if spec == "default" else Path(spec)
             front = FrontEnd.load(path)  # a ModelFileError (ValueError) names a missing or bad file
             self.path, self.meta = model_paths(path)[0], front.meta
+        self.description = self._describe()
 
     def make(self, rec: Recording, truth: Truth, seed: int):
         if self.path is None:
@@ -142,14 +155,15 @@ class FrontEnds:
         seen = self.training_seeds()
         if seen is None:
             return
-        for r in recordings:
+        for r in (r for r in recordings if r.bag is None):
             for split in ("train", "val"):
                 lo, hi = seen[split]
                 if r.world in seen["worlds"] and lo <= r.seed <= hi:
                     raise AblationError(f"recording {r.name}: model {self.path} used seeds {lo}..{hi} of {r.world} "
                                         f"for {split}; choose a held-out seed")
 
-    def describe(self) -> dict[str, Any]:
+    def _describe(self) -> dict[str, Any]:
+        """What run.json and the table's header say about the front end."""
         if self.path is None:
             return {"kind": "oracle-with-noise (backend/oracle_frontend.py): reads the simulator's truth, "
                             "NOT a learned model"}
@@ -253,10 +267,11 @@ def run_lidar(case: Case) -> Estimate:
     lidar = case.rec.lidar
     if lidar is None or len(lidar.stamps) < 3:
         raise AblationError(f"{case.spec.name}: the recording has no LiDAR scans")
-    res = run_baseline(lidar.stamps, lidar.ranges, lidar.angles, case.cfg.lidar, case.rec.lidar_mount,
+    every = slice(None, None, case.cfg.lidar_scan_every)
+    res = run_baseline(lidar.stamps[every], lidar.ranges[every], lidar.angles, case.cfg.lidar, case.rec.lidar_mount,
                        progress=case.on_progress)
     save_result(res, case.out / "lidar")
-    return Estimate(res.stamps, res.poses, res.grid.occupied_points(), res.frame_ms, _rate(lidar.stamps),
+    return Estimate(res.stamps, res.poses, res.grid.occupied_points(), res.frame_ms, _rate(res.stamps),
                     info=res.summary())
 
 
@@ -290,7 +305,7 @@ def _run_pipeline(case: Case, row: str, switches: dict[str, Any], wrap=None) -> 
 
     torch.set_num_threads(1)  # SPEC: compute time per frame on one CPU core
     rec = case.rec
-    front = case.frontends.make(rec, case.truth, case.spec.seed)
+    front = case.frontends.make(rec, case.truth, case.spec.seed or 0)
     why = front.geometry.mismatch(rec.ring)
     if why is not None:
         raise PipelineError(f"{case.spec.name}: the sensor ring does not match the front end's: {why}")
@@ -299,7 +314,7 @@ def _run_pipeline(case: Case, row: str, switches: dict[str, Any], wrap=None) -> 
     cfg = mapper_config(case.cfg.mapper, **switches)
     mapper = Mapper(rec.ring, cfg)
     run = MappingRun(front, mapper, case.out / row, RunInfo(f"simulated {case.spec.name} ({case.condition})",
-                     case.frontends.describe()), cfg.model_dump(mode="json"), truth=case.truth, mocap=rec.mocap)
+                     case.frontends.description), cfg.model_dump(mode="json"), truth=case.truth, mocap=rec.mocap)
     result = run.run(rec.frames(), rec.ring)
     steps = run.steps
     stamps = np.array([s.frame.stamp for s in steps])
@@ -391,99 +406,46 @@ def score(est: Estimate, case: Case) -> Scored:
 # The table
 
 
-COLUMNS = [("ATE (m)", "ate_m", 3), ("ATE %", "ate_percent", 2), ("RPE %", "rpe_trans_percent", 1),
-           ("RPE deg/m", "rpe_rot_deg_per_m", 2), ("F1@0.10", "map_f1", 3), ("IoU", "map_iou", 3),
-           ("Hz", "hz", 2), ("ms/frame", "ms_median", 1)]
-CSV_KEYS = ["ate_m", "ate_percent", "rpe_trans_percent", "rpe_rot_deg_per_m", "map_f1", "map_iou", "map_precision",
-            "map_recall", "hz", "ms_median", "ms_p95", "ms_mean"]
-
-
-@dataclass
-class Row:
-    method: str
-    condition: str
-    results: list[dict[str, Any]]  # per recording: {"recording", "metrics"} or {"recording", "error"}
-
-    @property
-    def label(self) -> str:
-        return METHODS[self.method].label
-
-    def mean(self, key: str) -> float:
-        values = [r["metrics"].get(key, np.nan) for r in self.results if "metrics" in r]
-        values = [v for v in values if v is not None and np.isfinite(v)]
-        return float(np.mean(values)) if values else float("nan")
-
-    @property
-    def failures(self) -> list[str]:
-        return [f"{r['recording']}: {r['error']}" for r in self.results if "error" in r]
-
-
-def _fmt(value: float, digits: int) -> str:
-    return "–" if not np.isfinite(value) else f"{value:.{digits}f}"
-
-
-def table_rows(rows: list[Row]) -> list[list[str]]:
-    """The table's cells: method, condition, recordings scored, then :data:`COLUMNS`."""
-    out = []
-    for row in rows:
-        n = sum("metrics" in r for r in row.results)
-        cells = [row.label, row.condition, f"{n}/{len(row.results)}"]
-        out.append(cells + [_fmt(row.mean(key), d) for _, key, d in COLUMNS])
-    return out
-
-
-HEADINGS = ["method", "condition", "n"] + [c for c, _, _ in COLUMNS]
-
-
-def markdown(rows: list[Row], header: str) -> str:
-    lines = [header, "", "| " + " | ".join(HEADINGS) + " |", "|" + "---|" * len(HEADINGS)]
-    lines += ["| " + " | ".join(cells) + " |" for cells in table_rows(rows)]
-    lines += ["", "Rows:"] + [f"- **{METHODS[m].label}**: {METHODS[m].about}."
-                              for m in dict.fromkeys(row.method for row in rows)]
-    failures = [f"- {row.label} ({row.condition}): {f}" for row in rows for f in row.failures]
-    if failures:
-        lines += ["", "Failed runs (left out of the means):", *failures]
-    return "\n".join(lines) + "\n"
-
-
-def csv_text(rows: list[Row]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["method", "label", "condition", "recordings", "failed"] + CSV_KEYS)
-    for row in rows:
-        n = sum("metrics" in r for r in row.results)
-        w.writerow([row.method, row.label, row.condition, n, len(row.results) - n]
-                   + [f"{row.mean(k):.6g}" for k in CSV_KEYS])
-    return buf.getvalue()
-
-
 def header_text(cfg: AblationConfig, frontends: FrontEnds, config_source: str) -> str:
-    front = frontends.describe()
-    recs = ", ".join(f"{r.world} seed {r.seed} ({r.duration:g} s)" for r in cfg.recordings)
+    front = frontends.description
+    recs = ", ".join(r.describe() for r in cfg.recordings)
+    seeds = front.get("training_seeds")
     if frontends.path is None:
-        model = front["kind"]
+        model, held_out = front["kind"], "no model involved"
+    elif seeds is None:
+        model = f"{front['kind']} `{front['file']}` (sha256 {front['sha256'][:12]})"
+        held_out = "the model's training seeds are unknown (its model.json has no data config)"
     else:
-        seeds = front.get("training_seeds")
-        trained = ("training seeds unknown (model.json has no data config)" if seeds is None else
-                   f"trained on seeds {seeds['train'][0]}..{seeds['train'][1]}, calibrated on "
-                   f"{seeds['val'][0]}..{seeds['val'][1]} of {', '.join(seeds['worlds'])}")
-        model = f"{front['kind']} `{front['file']}` (sha256 {front['sha256'][:12]}), {trained}"
-    return "\n".join([
-        f"# Ablation: {len(cfg.recordings)} held-out simulated recording(s)",
+        model = f"{front['kind']} `{front['file']}` (sha256 {front['sha256'][:12]})"
+        held_out = (f"the model trained on seeds {seeds['train'][0]}..{seeds['train'][1]} and calibrated on "
+                    f"{seeds['val'][0]}..{seeds['val'][1]} of {', '.join(seeds['worlds'])}: these are held out")
+    back = f"`{cfg.mapper}`" if cfg.mapper else "built-in defaults (backend.mapper.MapperConfig)"
+    lines = [
+        f"# Ablation: {len(cfg.recordings)} recording(s)",
         "",
-        f"- Config: `{config_source}`; recordings: {recs}; seeds no model trained or calibrated on.",
-        f"- Front end: {model}.",
-        f"- Back end: `{cfg.mapper or 'built-in defaults (backend.mapper.MapperConfig)'}`.",
-        "- Means over recordings (per recording: `per_recording.json`). SPEC section 4 via `eval.metrics`: every "
+        f"- Config `{config_source}`. Recordings: {recs}; {held_out}.",
+        f"- Front end: {model}. Back end: {back}."
+        + (f" LiDAR baseline: {_lidar_text(cfg)}." if "lidar" in cfg.rows else ""),
+        "- Means over recordings (each recording: `per_recording.json`). SPEC section 4 via `eval.metrics`: every "
         "trajectory scored at the ultrasonic frame stamps against the simulator's truth after a rigid SE(2) "
         "alignment; the map moved by the same alignment, F1@0.10 / IoU against the walls observable within 5 m "
         "of the true path.",
-        f"- Hz = the rate a live run sustains: the input rate (ultrasonic 3 Hz, LiDAR 10 Hz) unless the mean "
-        f"compute per frame is slower; ms/frame = median compute per frame (LiDAR: per scan), one thread, on "
-        f"{platform.processor() or platform.machine()} ({_cpu_name()}), a machine shared with other jobs.",
-        "- Conditions: the same world seed and trajectory with dark foam walls (absorb the LiDAR), a quarter of "
-        "the walls glass (LiDAR sees through), or smoke clouds (attenuate the LiDAR).",
-    ])
+        "- Hz = the rate a live run sustains: the input rate (ultrasonic 3 Hz, LiDAR 10 Hz) unless the mean "
+        "compute per frame is slower; ms/frame = median compute per frame (LiDAR: per scan), one thread, on "
+        f"{_cpu_name()}, a machine shared with other jobs.",
+    ]
+    if any(c != "clean" for cs in cfg.rows.values() for c in cs):
+        lines.append("- Conditions: the same world seed and trajectory with dark foam walls (absorb the LiDAR), "
+                     "a quarter of the walls glass (LiDAR sees through), or smoke clouds (attenuate the LiDAR).")
+    return "\n".join(lines)
+
+
+def _lidar_text(cfg: AblationConfig) -> str:
+    changed = {k: v for k, v in cfg.lidar.model_dump().items() if v != BaselineConfig.model_fields[k].default}
+    n = cfg.lidar_scan_every
+    every = "every scan" if n == 1 else f"one scan in {n} (10 Hz LiDAR: {10 / n:g} Hz)"
+    settings = ", ".join(f"{k} {v}" for k, v in changed.items()) or "default settings"
+    return f"{every}, {settings}"
 
 
 def _cpu_name() -> str:
@@ -510,6 +472,16 @@ class CaseResult:
 
 
 def simulate_case(spec: RecordingSpec, condition: str) -> tuple[Recording, Truth]:
+    """The recording in ``condition``: simulated, or read from its bag (clean only)."""
+    if spec.bag is not None:
+        from egst_graph.bag import read_bag
+
+        if condition != "clean":
+            raise AblationError(f"{spec.bag}: a recorded bag has no {condition} condition; run its rows clean only")
+        rec, truth = read_bag(spec.bag)
+        if truth is None:
+            raise AblationError(f"{spec.bag}: no truth sidecar next to the bag: nothing to score against")
+        return rec, truth
     from egst_graph.simulate import simulate
 
     conditions = () if condition == "clean" else (condition,)
@@ -534,10 +506,10 @@ def run_ablation(cfg: AblationConfig, out: str | Path, config_source: str = "con
     frontends = FrontEnds(cfg.frontend)
     frontends.check_held_out(cfg.recordings)
     header = header_text(cfg, frontends, config_source)
-    rows = [Row(m, c, []) for m, conditions in cfg.rows.items() for c in conditions]
+    rows = [Row(m, METHODS[m].label, METHODS[m].about, c, []) for m, conditions in cfg.rows.items() for c in conditions]
     conditions = list(dict.fromkeys(c for cs in cfg.rows.values() for c in cs))
     out.mkdir(parents=True, exist_ok=True)
-    start = time.time()
+    start = time.time(), time.process_time()
     with _progress(progress) as bar:
         total = len(cfg.recordings) * (len(rows) + len(conditions))
         task = bar.add_task("ablation", total=total) if bar else None
@@ -561,9 +533,9 @@ def run_ablation(cfg: AblationConfig, out: str | Path, config_source: str = "con
                 for row in (r for r in rows if r.condition == condition):
                     say(f"{spec.name} {condition}: {row.method}")
                     result_row = _run_row(row.method, case, result)
-                    row.results.append({"recording": spec.name, "world": spec.world, "seed": spec.seed,
-                                        "duration": spec.duration, **result_row})
-                    _write_json(out, cfg, header, rows, time.time() - start)
+                    row.results.append({"recording": spec.name, **spec.model_dump(exclude_none=True),
+                                        **result_row})
+                    _write_json(out, cfg, header, rows, start)
                     if bar:
                         bar.advance(task)
                 if cfg.figures.enabled:
@@ -574,7 +546,7 @@ def run_ablation(cfg: AblationConfig, out: str | Path, config_source: str = "con
 
     atomic_write_text(out / "ablation.md", text)
     atomic_write_text(out / "ablation.csv", csv_text(rows))
-    _write_json(out, cfg, header, rows, time.time() - start)
+    _write_json(out, cfg, header, rows, start)
     return rows, text
 
 
@@ -604,11 +576,12 @@ def _run_row(method: str, case: Case, result: CaseResult) -> dict[str, Any]:
     return {"metrics": scored.metrics, "info": est.info, "wall_s": time.time() - t0}
 
 
-def _write_json(out: Path, cfg: AblationConfig, header: str, rows: list[Row], wall_s: float) -> None:
+def _write_json(out: Path, cfg: AblationConfig, header: str, rows: list[Row], start: tuple[float, float]) -> None:
     from egst_graph.outputs import write_run_json
 
     write_run_json(out / "per_recording.json", {
-        "header": header, "config": cfg.model_dump(mode="json"), "wall_s": wall_s,
+        "header": header, "config": cfg.model_dump(mode="json"),
+        "wall_s": time.time() - start[0], "cpu_s": time.process_time() - start[1],
         "rows": [{"method": r.method, "label": r.label, "condition": r.condition, "results": r.results}
                  for r in rows]})
 
@@ -634,23 +607,3 @@ def _figures(result: CaseResult, folder: Path, fig4: bool) -> None:
         for i in (i for i in frames if 0 <= i < n):
             plot_frame(case.rec, case.truth, i, folder / f"fig4-frame{i:04d}.png",
                        generated=(result.scans[0][i], result.scans[1][i]))
-
-
-def print_table(rows: list[Row], title: str = "Ablation") -> None:
-    """The table in the terminal (rich)."""
-    from rich import box
-    from rich.console import Console
-    from rich.table import Table
-
-    table = Table(title=title, box=box.SIMPLE_HEAD, pad_edge=False)
-    for h in HEADINGS:
-        table.add_column(h, justify="left" if h in ("method", "condition") else "right", no_wrap=True)
-    for cells in table_rows(rows):
-        table.add_row(*cells)
-    console = Console()
-    console.width = max(console.width, 132)  # piped output defaults to 80 columns: the table needs more
-    console.print(table)
-    for row in rows:
-        for f in row.failures:
-            console.print(f"[red]failed[/red] {row.label} ({row.condition}): {f}")
-

@@ -36,11 +36,12 @@ def check_shipped_model(cfg: AblationConfig) -> None:
             "`frontend:` in the demo config to another model file.")
 
 
-def run_demo(out: str | Path, config: str | Path | None = None) -> tuple[list[Row], float]:
-    """Run the demo into ``out``; returns the table's rows and the wall time in seconds."""
+def run_demo(out: str | Path, config: str | Path | None = None) -> tuple[list[Row], float, float]:
+    """Run the demo into ``out``; returns the table's rows, the wall time and this process's CPU
+    time in seconds (on a shared machine the CPU time says what an idle laptop core would need)."""
     path = Path(config) if config is not None else DEMO_CONFIG
     cfg = load_config(path)
     check_shipped_model(cfg)
-    start = time.time()
+    wall, cpu = time.time(), time.process_time()
     rows, _ = run_ablation(cfg, out, str(path), progress=True)
-    return rows, time.time() - start
+    return rows, time.time() - wall, time.process_time() - cpu

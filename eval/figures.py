@@ -20,8 +20,10 @@ from matplotlib.figure import Figure
 
 from egst_graph.frames import Truth
 from egst_graph.outputs import atomic_write_bytes
+from egst_graph.world import material_id
 
 PANEL_INCHES = 4.3
+GLASS = "#8fd8f8"  # light blue
 AT_TRUE_POSES_M = 0.005  # a path this close to the truth everywhere was given the true poses
 
 
@@ -48,9 +50,14 @@ def _grid(n: int, title: str) -> tuple[Figure, list]:
     return fig, axes
 
 
+def _glass(truth: Truth) -> np.ndarray:
+    return np.asarray(truth.materials) == material_id("glass")
+
+
 def _walls(ax, truth: Truth, colour: str = "0.75", lw: float = 3.0) -> None:
     segments = np.asarray(truth.segments, float).reshape(-1, 2, 2)
-    ax.add_collection(LineCollection(segments, colors=colour, linewidths=lw, zorder=1))
+    colours = np.where(_glass(truth), GLASS, colour)  # glass is what the LiDAR sees through
+    ax.add_collection(LineCollection(segments, colors=list(colours), linewidths=lw, zorder=1))
     lo, hi = segments.reshape(-1, 2).min(0) - 0.4, segments.reshape(-1, 2).max(0) + 0.4
     ax.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), aspect="equal")
     ax.tick_params(labelsize=8)
@@ -64,7 +71,8 @@ def _title(panel: Panel, what: str) -> str:
 
 def maps(panels: list[Panel], truth: Truth, path: str | Path, title: str) -> Path:
     """Each method's occupied cells (blue) over the true walls (grey)."""
-    fig, axes = _grid(len(panels), f"Maps over the true walls (grey): {title}")
+    glass = ", glass light blue" if _glass(truth).any() else ""
+    fig, axes = _grid(len(panels), f"Maps over the true walls (grey{glass}): {title}")
     for ax, p in zip(axes, panels):
         _walls(ax, truth)
         if len(p.occupied):

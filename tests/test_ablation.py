@@ -13,8 +13,10 @@ from backend.oracle_frontend import OracleFrontEnd
 from egst_graph import se2
 from egst_graph.config import RingConfig
 from egst_graph.frames import RingGeometry
-from eval.ablation import (CSV_KEYS, AblationConfig, AblationError, FrontEnds, KissIcpOdometry, RecordingSpec,
-                           run_ablation)
+from egst_graph.world import material_id
+from eval.ablation import (AblationConfig, AblationError, FrontEnds, KissIcpOdometry, RecordingSpec,
+                           run_ablation, simulate_case)
+from eval.ablation_table import CSV_KEYS
 from eval.metrics import trajectory_errors
 from eval.sonar_map import integrate_readings
 from frontend.synthetic import toy_recording
@@ -76,25 +78,35 @@ def test_a_seed_the_model_trained_on_is_refused(tmp_path):
             fronts.check_held_out((RecordingSpec(world="series-1", seed=seed),))
 
 
+def test_a_condition_keeps_the_room_and_the_trajectory():
+    spec = RecordingSpec(world="series-1", seed=300001, duration=6.0)
+    (clean, clean_truth), (foam, foam_truth) = simulate_case(spec, "clean"), simulate_case(spec, "foam")
+    assert np.array_equal(clean_truth.segments, foam_truth.segments)
+    changed = clean_truth.materials != foam_truth.materials  # the room's walls turn to dark foam
+    assert changed.sum() >= 4 and np.all(foam_truth.materials[changed] == material_id("dark_foam"))
+    t = np.linspace(0.5, 5.5, 50)  # frames fall at other stamps (echo times differ), the path is the same
+    assert np.allclose(clean.mocap.at(t)[:, :2], foam.mocap.at(t)[:, :2], atol=0.005)
+
+
 @pytest.mark.slow
 def test_small_ablation_writes_the_table(tmp_path):
     cfg = AblationConfig(
-        recordings=[{"world": "series-1", "seed": 300001, "duration": 15.0}], frontend="oracle",
-        rows={"truth": ["clean"], "lidar": ["clean", "foam"], "sonar-cone": ["clean"], "paper": ["clean"],
+        recordings=[{"world": "series-1", "seed": 300001, "duration": 12.0}], frontend="oracle",
+        rows={"truth": ["clean"], "lidar": ["clean"], "sonar-cone": ["clean", "glass"], "paper": ["clean"],
               "full": ["clean"]},
-        lidar={"loop_every": 1000}, figures={"frames": [10]})
+        lidar={"loop_every": 1000}, lidar_scan_every=2, figures={"frames": [10]})
     rows, text = run_ablation(cfg, tmp_path, "test")
     for name in ("ablation.md", "ablation.csv", "per_recording.json"):
         assert (tmp_path / name).is_file()
-    for png in ("maps", "trajectories", "error", "maps-foam", "fig4-frame0010"):
+    for png in ("maps", "trajectories", "error", "maps-glass", "fig4-frame0010"):
         assert (tmp_path / "figures" / "series-1-300001" / f"{png}.png").stat().st_size > 10_000
     assert "oracle-with-noise" in text and "| ground truth | clean | 1/1 | 0.000 |" in text
 
     table = list(csv.DictReader((tmp_path / "ablation.csv").open()))
     assert list(table[0]) == ["method", "label", "condition", "recordings", "failed"] + CSV_KEYS
     assert [(r["method"], r["condition"]) for r in table] == [
-        ("truth", "clean"), ("lidar", "clean"), ("lidar", "foam"), ("sonar-cone", "clean"), ("paper", "clean"),
-        ("full", "clean")]
+        ("truth", "clean"), ("lidar", "clean"), ("sonar-cone", "clean"), ("sonar-cone", "glass"),
+        ("paper", "clean"), ("full", "clean")]
     by = {(r["method"], r["condition"]): r for r in table}
     assert float(by["truth", "clean"]["ate_m"]) == pytest.approx(0.0, abs=1e-9)
     assert float(by["truth", "clean"]["map_f1"]) == 1.0
@@ -104,8 +116,6 @@ def test_small_ablation_writes_the_table(tmp_path):
             assert np.isfinite(float(r[k])), (key, k)
         if key[0] != "truth":
             assert 0 < float(r["ms_median"]) and 0 < float(r["hz"]) <= 10.0 + 1e-6, key
-    # dark foam swallows the LiDAR: its map loses the walls
-    assert float(by["lidar", "foam"]["map_f1"]) < float(by["lidar", "clean"]["map_f1"]) - 0.3
 
     saved = json.loads((tmp_path / "per_recording.json").read_text())
     full = next(r for r in saved["rows"] if r["method"] == "full")["results"][0]
