@@ -49,10 +49,14 @@ class BaselineConfig(_Section):
     match_range: float = Field(15.0, gt=1.0, le=100.0, description="the correlative search uses points within, m")
     voxel_size: float = Field(0.10, gt=0.01, le=2.0, description="kiss-icp local map voxel, m")
     icp_sigma: float = Field(0.10, gt=0.0, le=2.0, description="ICP kernel; correspondences up to 3 sigma, m")
+    icp_max_move: tuple[float, float] = Field((0.10, 1.0), description="ICP may move the correlative match by m, deg")
     search_xy: float = Field(0.5, gt=0.0, le=5.0, description="correlative search half-window around the prediction, m")
-    search_yaw_deg: float = Field(30.0, gt=0.0, le=180.0, description="correlative search half-window, deg")
+    search_yaw_deg: float = Field(40.0, gt=0.0, le=180.0, description="correlative search half-window, deg")
+    prior_weights: tuple[float, float] = Field(
+        (0.10, 0.10), description="score paid per metre / radian away from the constant-velocity prediction")
     wide_xy: float = Field(1.5, gt=0.0, le=10.0, description="retry window when the first match is poor, m")
     wide_yaw_deg: float = Field(60.0, gt=0.0, le=180.0)
+    wide_margin: float = Field(0.15, ge=0.0, le=1.0, description="score the wide window must add to be taken")
     min_score: float = Field(0.35, ge=0.0, le=1.0, description="likelihood score below which the wide window is tried")
     submap_scans: int = Field(20, ge=2, le=1000, description="scans per submap")
     loop_every: int = Field(5, ge=1, le=1000, description="try loop closure every N scans")
@@ -94,27 +98,53 @@ class LikelihoodField:
 
 
 def correlative_search(field: LikelihoodField, points: np.ndarray, centre: np.ndarray, half_xy: float,
-                       step_xy: float, half_yaw: float, step_yaw: float) -> tuple[np.ndarray, float]:
-    """Best pose (x, y, yaw) of ``points`` (sensor frame) in the field, exhaustively over a window."""
+                       step_xy: float, half_yaw: float, step_yaw: float, prior: np.ndarray | None = None,
+                       prior_weights: tuple[float, float] = (0.0, 0.0), keep: int = 1) -> list[tuple[float, float, np.ndarray]]:
+    """The ``keep`` best poses of ``points`` (sensor frame) in the field, exhaustively over a window.
+
+    As in Cartographer's matcher, a candidate pays for its distance from a ``prior`` pose (per
+    metre, per radian), so that in a corridor, where many poses fit equally well, the predicted
+    one wins. Returns ``(value, score, pose)`` best first: value = score - penalty, score = mean
+    likelihood.
+    """
     offsets = np.arange(-half_xy, half_xy + 1e-9, step_xy)
     txy = np.stack(np.meshgrid(offsets, offsets), -1).reshape(-1, 2)
-    best, best_score = np.asarray(centre, float), -1.0
+    prior = np.asarray(centre if prior is None else prior, float)
+    cost_xy = prior_weights[0] * np.hypot(centre[0] + txy[:, 0] - prior[0], centre[1] + txy[:, 1] - prior[1])
+    found = []
     for dyaw in np.arange(-half_yaw, half_yaw + 1e-12, step_yaw):
         yaw = centre[2] + dyaw
         rotated = se2.transform_points(np.array([centre[0], centre[1], yaw]), points)
         scores = field.score(rotated[None] + txy[:, None, :])
-        k = int(np.argmax(scores))
-        if scores[k] > best_score:
-            best_score = float(scores[k])
-            best = np.array([centre[0] + txy[k, 0], centre[1] + txy[k, 1], se2.wrap(yaw)])
-    return best, best_score
+        value = scores - cost_xy - prior_weights[1] * abs(se2.wrap(yaw - prior[2]))
+        for k in np.argsort(-value)[:3 * keep]:
+            found.append((float(value[k]), float(scores[k]),
+                          np.array([centre[0] + txy[k, 0], centre[1] + txy[k, 1], se2.wrap(yaw)])))
+    found.sort(key=lambda f: -f[0])
+    return _distinct(found, keep, 2 * step_xy, 3 * step_yaw)
+
+
+def _distinct(found: list, keep: int, min_xy: float, min_yaw: float) -> list:
+    """The best ``keep`` candidates no two of which are within ``min_xy`` and ``min_yaw`` (the
+    neighbours of one peak are not separate hypotheses)."""
+    picked: list = []
+    for cand in found:
+        p = cand[2]
+        if all(np.hypot(*(p[:2] - q[2][:2])) > min_xy or abs(se2.wrap(p[2] - q[2][2])) > min_yaw for q in picked):
+            picked.append(cand)
+            if len(picked) == keep:
+                break
+    return picked
 
 
 class Matcher:
     """Coarse-to-fine correlative search on a target point set (Cartographer's real-time CSM).
 
-    A pyramid of likelihood fields, 0.2 / 0.1 / 0.05 m cells, each blurred to its step so that a
-    coarse level cannot miss the basin the next level refines. Each level keeps its best pose.
+    A pyramid of likelihood fields, 0.2 / 0.1 / 0.05 m cells, blurred in proportion (wide basins
+    at the top, sharp at the bottom). The coarsest level keeps several distinct candidates (one
+    greedy choice there can pick the wrong basin); each is refined through the finer levels.
+    A max-pooled bound (exact branch and bound) was tried and did worse: with a 180 deg laser it
+    reaches poses that fit the local map better than the true one.
     """
 
     LEVELS = ((0.20, 0.30, np.radians(2.0)), (0.10, 0.15, np.radians(1.0)), (0.05, 0.07, np.radians(0.25)))
@@ -122,16 +152,25 @@ class Matcher:
     def __init__(self, target: np.ndarray) -> None:
         self.fields = [LikelihoodField(target, res, sigma) for res, sigma, _ in self.LEVELS]
 
-    def match(self, points: np.ndarray, guess: np.ndarray, half_xy: float, half_yaw: float) -> tuple[np.ndarray, float]:
-        """Best pose and its fine likelihood score in [0, 1] (the mean over the points)."""
-        pose = np.asarray(guess, float)
-        for level, (f, (res, _, step_yaw)) in enumerate(zip(self.fields, self.LEVELS)):
-            step_xy = res / 2 if level == len(self.LEVELS) - 1 else res
-            if level:  # refine around the previous level's best, within its step
+    def match(self, points: np.ndarray, centre: np.ndarray, half_xy: float, half_yaw: float,
+              prior: np.ndarray | None = None, prior_weights: tuple[float, float] = (0.0, 0.0),
+              candidates: int = 8) -> tuple[np.ndarray, float]:
+        """Best pose in the window around ``centre`` and its fine likelihood score in [0, 1]."""
+        best = (-np.inf, 0.0, np.asarray(centre, float))
+        for _, _, pose in self._search(0, points, centre, half_xy, half_yaw, prior, prior_weights, candidates):
+            for level in range(1, len(self.LEVELS)):
                 prev_res, _, prev_yaw = self.LEVELS[level - 1]
-                half_xy, half_yaw = prev_res, prev_yaw
-            pose, score = correlative_search(f, points, pose, half_xy, step_xy, half_yaw, step_yaw)
-        return pose, score
+                value, score, pose = self._search(level, points, pose, prev_res, prev_yaw, prior, prior_weights, 1)[0]
+            if value > best[0]:
+                best = (value, score, pose)
+        return best[2], best[1]
+
+    def _search(self, level: int, points: np.ndarray, centre: np.ndarray, half_xy: float, half_yaw: float,
+                prior: np.ndarray | None, prior_weights: tuple[float, float], keep: int) -> list:
+        res, _, step_yaw = self.LEVELS[level]
+        step_xy = res / 2 if level == len(self.LEVELS) - 1 else res
+        return correlative_search(self.fields[level], points, centre, half_xy, step_xy, half_yaw, step_yaw,
+                                  prior, prior_weights, keep)
 
 
 # --------------------------------------------------------------------------------------------
@@ -198,20 +237,21 @@ class ScanToMapOdometry:
             if near.sum() >= 10:
                 matcher = Matcher(target[near])
                 probe = match_points(source, cfg.match_range)
-                # Two hypotheses: the last motion again, or standing still (logs that keep one scan
-                # per 0.5 m or 30 deg stop and turn between scans).
-                # In a corridor both fit (it looks the same shifted along), so standing still must
-                # win clearly.
-                window = (cfg.search_xy, np.radians(cfg.search_yaw_deg))
-                pose, score = matcher.match(probe, guess, *window)
-                still, still_score = matcher.match(probe, self.poses[-1], *window)
-                if still_score > score + 0.05:
-                    pose, score = still, still_score
+                # One window spanning "the last motion again" and "standing still": logs that keep
+                # one scan per 0.5 m or 30 deg stop and turn between scans. The prediction is the prior.
+                last = self.poses[-1]
+                step = se2.between(last, guess)
+                centre = se2.compose(last, 0.5 * step)
+                half_xy = cfg.search_xy + 0.5 * float(np.hypot(step[0], step[1]))
+                half_yaw = np.radians(cfg.search_yaw_deg) + 0.5 * abs(float(step[2]))
+                pose, score = matcher.match(probe, centre, half_xy, half_yaw, guess, cfg.prior_weights)
                 if score < cfg.min_score:
-                    wide, wide_score = matcher.match(probe, self.poses[-1], cfg.wide_xy, np.radians(cfg.wide_yaw_deg))
-                    if wide_score > score:
+                    # A scan that mostly sees new space scores low at its true pose too; a far-away
+                    # pose must fit clearly better before it is believed.
+                    wide, wide_score = matcher.match(probe, last, cfg.wide_xy, np.radians(cfg.wide_yaw_deg))
+                    if wide_score > score + cfg.wide_margin:
                         pose, score = wide, wide_score
-                pose = icp(self.registration, source, self.local_map, pose, cfg.icp_sigma)
+                pose = polish(self.registration, source, self.local_map, pose, cfg)
             self.scores.append(score)
         self.local_map.update(_xyz(frame), _matrix(pose))
         self.poses.append(pose)
@@ -236,6 +276,20 @@ def icp(registration, source: np.ndarray, voxel_map, guess: np.ndarray, sigma: f
     """kiss-icp point-to-point ICP of planar ``source`` points against a voxel map, from ``guess``."""
     m = registration.align_points_to_map(_xyz(source), voxel_map, _matrix(guess), 3 * sigma, sigma)
     return _planar(m)
+
+
+def polish(registration, source: np.ndarray, voxel_map, pose: np.ndarray, cfg: BaselineConfig) -> np.ndarray:
+    """ICP from the correlative match, kept only if it stays near it.
+
+    kiss-icp solves in 3-D: on planar points that are nearly collinear (a corridor) roll about the
+    line is free and the planar part of its answer can swing by degrees; the correlative match is
+    already good to its 0.025 m / 0.25 deg grid, so ICP may only polish it.
+    """
+    refined = icp(registration, source, voxel_map, pose, cfg.icp_sigma)
+    move = se2.between(pose, refined)
+    if np.hypot(move[0], move[1]) <= cfg.icp_max_move[0] and abs(move[2]) <= np.radians(cfg.icp_max_move[1]):
+        return refined
+    return pose
 
 
 # --------------------------------------------------------------------------------------------
@@ -398,7 +452,7 @@ def _close_loops(k: int, points: np.ndarray, graph: PoseGraph, submaps: list[Sub
     for _, s in candidates[: cfg.loop_candidates]:
         guess = se2.between(graph.pose(s.anchor), current)
         pose, _ = s.matcher().match(probe, guess, cfg.loop_xy, np.radians(cfg.loop_yaw_deg))
-        pose = icp(registration, source, s.voxels(cfg), pose, cfg.icp_sigma)
+        pose = polish(registration, source, s.voxels(cfg), pose, cfg)
         fit = fitness(source, pose, s)
         if fit >= cfg.loop_fitness:
             found.append(Loop(s.anchor, k, pose, fit))
