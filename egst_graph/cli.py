@@ -324,3 +324,111 @@ def demo(
         fail(str(err))
     print_table(rows, "EGST-Graph demo: the paper's room, series I and II")
     typer.echo(f"wrote {out}/ablation.md, ablation.csv, figures/ in {wall / 60:.1f} min ({cpu / 60:.1f} min of CPU)")
+
+
+@app.command("eval")
+def eval_command(
+    run_dir: str = typer.Argument(..., help="a run folder (trajectory.tum; map.yaml and egst/ when present)"),
+    truth: str = typer.Option(..., "--truth", help="the recording it came from (truth sidecar, else /mocap/pose)"),
+    no_figures: bool = typer.Option(False, "--no-figures", help="metrics.json only"),
+) -> None:
+    """Score a run against ground truth (SPEC section 4): metrics.json and figures in the run folder."""
+    from egst_graph.bag import read_bag
+    from eval.report import evaluate_run
+
+    try:
+        rec, sidecar = read_bag(truth)
+        m = evaluate_run(run_dir, sidecar, rec.mocap, figures=not no_figures)
+    except (ValueError, OSError) as err:  # BagError, no trajectory.tum, no ground truth, bad map
+        fail(str(err))
+    t = m["trajectory"]
+    line = f"ATE {t['ate_m']:.3f} m ({t['ate_percent']:.2f} %), RPE {t['rpe_trans_percent']:.2f} % {t['rpe_rot_deg_per_m']:.3f} deg/m"
+    if "map" in m:
+        line += f", map F1 {m['map']['f1']:.3f} IoU {m['map']['iou']:.3f}"
+    typer.echo(f"wrote {run_dir}/metrics.json: {line}")
+
+
+@app.command()
+def lidar(
+    rec: str = typer.Argument(None, help="a recording with /scan (ROS 2 bag folder)"),
+    carmen: str = typer.Option(None, "--carmen", help="instead: a CARMEN log (*.log or *.log.gz)"),
+    out: str = typer.Option(..., "--out", help="output folder: trajectory.tum, map.pgm/yaml/png, run.json, metrics.json"),
+    every: int = typer.Option(1, "--every", min=1, help="use every N-th scan"),
+    config: str = typer.Option(None, "--config", help="YAML with a `lidar_baseline:` section"),
+) -> None:
+    """The Cartographer-style LiDAR baseline (kiss-icp, submaps, loop closure, GTSAM) on /scan or a CARMEN log."""
+    from rich.progress import Progress
+
+    from egst_graph.bag import read_bag
+    from egst_graph.config import load
+    from eval.carmen import read_carmen
+    from eval.lidar_baseline import BaselineConfig, run_baseline, save_result
+    from eval.report import evaluate_run
+
+    if (rec is None) == (carmen is None):
+        fail("give either a recording REC or --carmen LOG")
+    try:
+        cfg = load(BaselineConfig, config, "lidar_baseline") if config else BaselineConfig()
+        if carmen:
+            log = read_carmen(carmen).subsample(every)
+            stamps, ranges, angles, mount, truth, mocap = log.stamps, log.ranges, log.angles, None, None, log.truth()
+        else:
+            recording, truth = read_bag(rec)
+            if recording.lidar is None or len(recording.lidar.stamps) < 3:
+                fail(f"{rec}: no /scan messages to run the LiDAR baseline on")
+            scans = recording.lidar
+            stamps, ranges, angles = scans.stamps[::every], scans.ranges[::every], scans.angles
+            mount, mocap = recording.lidar_mount, recording.mocap
+        with Progress(transient=True) as bar:
+            task = bar.add_task("LiDAR baseline", total=len(stamps))
+            result = run_baseline(stamps, ranges, angles, cfg, mount, lambda k, n: bar.update(task, completed=k))
+        save_result(result, out, {"source": carmen or rec, "every": every, "config": cfg.model_dump(mode="json")})
+        m = evaluate_run(out, truth, mocap) if (truth is not None or mocap is not None) else None
+    except (ValueError, OSError) as err:  # ConfigError, CarmenError, BagError
+        fail(str(err))
+    s = result.summary()
+    score = f"; ATE {m['trajectory']['ate_m']:.3f} m (metrics.json)" if m else ""
+    typer.echo(f"wrote {out}: {s['scans']} scans, {s['loops']} loop closures, {s['ms_median']:.0f} ms per scan "
+               f"(median){score}")
+
+
+@app.command("carmen-to-bag")
+def carmen_to_bag(
+    log: str = typer.Argument(..., help="a CARMEN log (*.log or *.log.gz), e.g. ../shared/data/carmen/intel-corrected.log.gz"),
+    out: str = typer.Option(..., "--out", help="ROS 2 bag folder to write (with its truth sidecar)"),
+    duration: float = typer.Option(None, "--duration", help="simulate only the first seconds of the log"),
+    seed: int = typer.Option(None, "--seed", help="random seed of the sensor models"),
+    config: str = typer.Option(None, "--config", help="YAML with a `real_geometry:` section (sim: sensor models)"),
+) -> None:
+    """Real-geometry recording: the log's building map and real trajectory, our simulated sensors along it."""
+    from pathlib import Path
+
+    from rich.progress import Progress
+
+    from egst_graph.bag import write_bag
+    from egst_graph.config import build, load_yaml
+    from eval.carmen import read_carmen
+    from eval.real_geometry import RealGeometryConfig, carmen_recording
+
+    if Path(out).exists():  # before simulating: a long run must not be lost to a taken name
+        fail(f"{out}: already exists; choose another --out")
+    try:
+        data = load_yaml(config).get("real_geometry", {}) if config else {}
+        data |= {k: v for k, v in {"max_duration": duration, "seed": seed}.items() if v is not None}
+        cfg = build(RealGeometryConfig, data, f"{config}[real_geometry] + command line" if config else "command line")
+        carmen_log = read_carmen(log)
+        with Progress(transient=True) as bar:
+            tasks: dict[str, int] = {}
+
+            def show(stage: str, done: float, total: float) -> None:
+                if stage not in tasks:
+                    tasks[stage] = bar.add_task(stage, total=total)
+                bar.update(tasks[stage], completed=done)
+
+            rec, truth = carmen_recording(carmen_log, cfg, show)
+        written = write_bag(out, rec, truth)
+    except (ValueError, OSError) as err:  # ConfigError, CarmenError, BagError
+        fail(str(err))
+    typer.echo(f"wrote {written}: {truth.frame_stamps[-1]:.0f} s of {truth.meta['world']}, {len(truth.segments)} wall "
+               f"segments, {len(truth.frame_stamps)} frames, {len(rec.ultrasonic.stamps)} echoes, "
+               f"{len(rec.lidar.stamps)} scans")

@@ -1,0 +1,116 @@
+"""Real buildings for the ultrasonic pipeline: a CARMEN log -> a simulated recording (bag + truth).
+
+1. The building's occupancy map from the log's laser scans at its corrected poses
+   (``backend.occupancy.OccupancyGrid``).
+2. A :class:`~egst_graph.world.World` from it: the borders of the occupied cells, merged into runs,
+   as for a raster floor plan (the helper in ``egst_graph.worlds``). Specks smaller than
+   ``min_blob_cells`` (people, noise) are dropped.
+3. The robot's REAL trajectory (corrected poses, resampled at 100 Hz) through that world, and the
+   project's sensor models along it: ultrasonic ring, LiDAR, motion capture, 720-beam labels.
+
+Nobody on the project designed these worlds, so they are reported apart from the synthetic ones.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from pydantic import Field
+from scipy import ndimage
+
+from backend.occupancy import OccupancyGrid
+from egst_graph import __version__
+from egst_graph.config import SimConfig, _Section
+from egst_graph.frames import SCAN_BEAMS, Recording, RingGeometry, Truth
+from egst_graph.world import World, material_id
+from eval.carmen import CarmenLog
+
+CHUNK_S = 10.0  # simulated seconds per sensor pass: bounds memory on long logs
+
+
+class RealGeometryConfig(_Section):
+    """How a CARMEN log becomes a simulated recording."""
+
+    resolution: float = Field(0.05, gt=0.01, le=0.5, description="building map cell, m")
+    map_max_range: float = Field(12.0, gt=1.0, le=80.0, description="laser beams integrated up to, m")
+    min_blob_cells: int = Field(3, ge=1, le=1000, description="smaller occupied specks are dropped")
+    max_duration: float | None = Field(None, gt=0.0, description="simulate only the first seconds of the log")
+    rate_hz: float = Field(100.0, gt=1.0, le=1000.0, description="trajectory resampling rate")
+    seed: int = Field(0, ge=0)
+    sim: SimConfig = SimConfig()  # sensor models (its world, duration and robot are not used)
+
+
+def building_map(log: CarmenLog, resolution: float = 0.05, max_range: float = 12.0) -> OccupancyGrid:
+    """The occupancy grid of the log's scans at its corrected poses."""
+    grid = OccupancyGrid(resolution)
+    for k in range(len(log)):
+        grid.integrate(log.poses[k], log.ranges[k], log.angles, max_range=max_range)
+    return grid
+
+
+def world_from_grid(grid: OccupancyGrid, name: str, free_point: np.ndarray, min_blob_cells: int = 3) -> World:
+    """Walls (plaster) along the borders of the occupied cells (p >= 0.65); the rest is free."""
+    from egst_graph.worlds import _grid_walls  # the floor-plan rasteriser; one implementation for both
+
+    occupied = grid.probabilities() >= 0.65
+    labels, n = ndimage.label(occupied)
+    if n:
+        sizes = np.bincount(labels.ravel())
+        occupied &= sizes[labels] >= min_blob_cells
+    if not occupied.any():
+        raise ValueError(f"{name}: the building map has no occupied cells")
+    h, w = occupied.shape
+    xs = grid.origin[0] + np.arange(w + 1) * grid.resolution
+    ys = grid.origin[1] + np.arange(h + 1) * grid.resolution
+    walls = _grid_walls(occupied, xs, ys)
+    return World(name, walls, np.full(len(walls), material_id("plaster")), free_point=np.asarray(free_point[:2], float))
+
+
+def carmen_recording(log: CarmenLog, cfg: RealGeometryConfig | None = None,
+                     progress: Callable[[str, float, float], None] | None = None) -> tuple[Recording, Truth]:
+    """Simulate the project's sensors along the log's real trajectory in its real building."""
+    from egst_graph.bag import TRUTH_VERSION
+    from egst_graph.robot import trajectory_from_poses
+    from egst_graph.sensors.labels import ideal_scans
+    from egst_graph.sensors.lidar import simulate_lidar
+    from egst_graph.sensors.mocap import simulate_mocap
+    from egst_graph.sensors.ultrasonic import simulate_ultrasonic
+    from egst_graph.simulate import _join_poses, _join_ranges, _join_scans  # simulate()'s own joiners
+
+    cfg = cfg or RealGeometryConfig()
+    name = f"carmen:{log.path.rsplit('/', 1)[-1]}"
+    world = world_from_grid(building_map(log, cfg.resolution, cfg.map_max_range), name, log.poses[0],
+                            cfg.min_blob_cells)
+    t0 = log.stamps[0]  # the simulators' clocks start at 0
+    trajectory = trajectory_from_poses(log.stamps - t0, log.poses, cfg.rate_hz)
+    duration = float(trajectory.stamps[-1]) - 1.0  # the last echoes and LiDAR sweep finish before the end
+    if cfg.max_duration is not None:
+        duration = min(duration, cfg.max_duration)
+    if duration <= 1.0:
+        raise ValueError(f"{log.path}: the trajectory lasts only {trajectory.stamps[-1]:.1f} s")
+
+    sim = cfg.sim
+    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(cfg.seed).spawn(3)]
+    ultrasonic, lidar, mocap = [], [], []
+    for a in np.arange(0.0, duration, CHUNK_S):
+        b = min(a + CHUNK_S, duration)
+        ultrasonic.append(simulate_ultrasonic(world, trajectory, sim.ultrasonic, a, b, rngs[0]))
+        lidar.append(simulate_lidar(world, trajectory, sim.lidar, a, b, rngs[1]))
+        mocap.append(simulate_mocap(trajectory, sim.mocap, a, b, rngs[2]))
+        if progress:
+            progress("simulating", b, duration)
+    rec = Recording(RingGeometry.from_config(sim.ultrasonic.ring), _join_ranges(ultrasonic), _join_scans(lidar),
+                    _join_poses(mocap), np.asarray(sim.lidar.mount, float), source=f"real geometry of {log.path}")
+    stamps = np.array([f.stamp for f in rec.frames()])
+    poses = trajectory.at(stamps)
+    scans = np.full((len(stamps), SCAN_BEAMS), np.inf)
+    for lo in range(0, len(stamps), 512):
+        scans[lo:lo + 512] = ideal_scans(world, poses[lo:lo + 512], max_range=rec.ring.max_range)
+        if progress:
+            progress("labelling", min(lo + 512, len(stamps)), len(stamps))
+    meta = {"world": name, "source_log": log.path, "log_clock": log.clock, "log_time_offset_s": float(t0),
+            "seed": cfg.seed, "config": cfg.model_dump(mode="json"), "version": __version__,
+            "truth_version": TRUTH_VERSION, "real_geometry": True}
+    return rec, Truth(stamps, poses, scans, world.segments, world.materials, [], meta)
+
