@@ -225,7 +225,7 @@ class PoseHead(nn.Module):
         )
         n_cells = SCAN_BEAMS // self.SCAN_POOL // 12
         w, n = cfg.window + 1, geometry.n_sensors
-        n_in = 2 * c * n_cells + w * n * (N_STATES + 2)
+        n_in = 2 * c * n_cells + w * n * (N_STATES + 2) + (w - 1) * n * 2
         h = cfg.pose_hidden
         self.mlp = nn.Sequential(nn.Linear(n_in, h), nn.GELU(), nn.Linear(h, h), nn.GELU(), nn.Linear(h, 9))
         self.register_buffer("scale", torch.tensor([cfg.pose_scale_xy, cfg.pose_scale_xy, cfg.pose_scale_yaw]))
@@ -240,7 +240,13 @@ class PoseHead(nn.Module):
         scans = F.avg_pool1d(scans, self.SCAN_POOL)
         onehot = F.one_hot(state.long(), N_STATES).to(rng.dtype)
         window = torch.cat([onehot, (rng / self.max_range)[..., None], (age / MAX_AGE)[..., None]], -1)
-        x = torch.cat([self.cnn(scans).flatten(1), window.flatten(1)], 1)
+        # How much each sensor's echo moved since the frame before: the direct trace of the motion
+        # along that sensor's axis, which a plain MLP over ranges would have to discover.
+        both = onehot[:, 1:, :, 0] * onehot[:, :-1, :, 0]
+        # (clipped: a jump to another surface is not motion)
+        step = (both * (rng[:, 1:] - rng[:, :-1]) / self.scale[0]).clamp(-3.0, 3.0)
+        change = torch.stack([step, both], -1)
+        x = torch.cat([self.cnn(scans).flatten(1), window.flatten(1), change.flatten(1)], 1)
         out = self.mlp(x)
         b = out.shape[0]
         chol = torch.diag_embed(torch.exp(out[:, 3:6].clamp(-7.0, 3.0)))
