@@ -418,7 +418,7 @@ def header_text(cfg: AblationConfig, frontends: FrontEnds, config_source: str) -
     else:
         model = f"{front['kind']} `{front['file']}` (sha256 {front['sha256'][:12]})"
         held_out = (f"the model trained on seeds {seeds['train'][0]}..{seeds['train'][1]} and calibrated on "
-                    f"{seeds['val'][0]}..{seeds['val'][1]} of {', '.join(seeds['worlds'])}: these are held out")
+                    f"{seeds['val'][0]}..{seeds['val'][1]} of {', '.join(seeds['worlds'])}, none of these")
     back = f"`{cfg.mapper}`" if cfg.mapper else "built-in defaults (backend.mapper.MapperConfig)"
     lines = [
         f"# Ablation: {len(cfg.recordings)} recording(s)",

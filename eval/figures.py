@@ -24,6 +24,7 @@ from egst_graph.world import material_id
 
 PANEL_INCHES = 4.3
 GLASS = "#8fd8f8"  # light blue
+REACH_M = 5.5  # the array's 5 m range and a margin: what a panel shows around the path
 AT_TRUE_POSES_M = 0.005  # a path this close to the truth everywhere was given the true poses
 
 
@@ -42,8 +43,8 @@ class Panel:
 
 
 def _grid(n: int, title: str) -> tuple[Figure, list]:
-    cols = min(4, n)
-    rows = math.ceil(n / cols)
+    rows = math.ceil(n / 4)  # at most 4 across, the rows filled evenly
+    cols = math.ceil(n / rows)
     fig = Figure(figsize=(PANEL_INCHES * cols, PANEL_INCHES * rows + 0.5), dpi=100, layout="constrained")
     fig.suptitle(title, fontsize=14)
     axes = [fig.add_subplot(rows, cols, k + 1) for k in range(n)]
@@ -58,7 +59,10 @@ def _walls(ax, truth: Truth, colour: str = "0.75", lw: float = 3.0) -> None:
     segments = np.asarray(truth.segments, float).reshape(-1, 2, 2)
     colours = np.where(_glass(truth), GLASS, colour)  # glass is what the LiDAR sees through
     ax.add_collection(LineCollection(segments, colors=list(colours), linewidths=lw, zorder=1))
-    lo, hi = segments.reshape(-1, 2).min(0) - 0.4, segments.reshape(-1, 2).max(0) + 0.4
+    # the building, or in a large one the part within the array's reach of the path
+    path = np.asarray(truth.poses, float)[:, :2]
+    lo = np.maximum(segments.reshape(-1, 2).min(0), path.min(0) - REACH_M) - 0.4
+    hi = np.minimum(segments.reshape(-1, 2).max(0), path.max(0) + REACH_M) + 0.4
     ax.set(xlim=(lo[0], hi[0]), ylim=(lo[1], hi[1]), aspect="equal")
     ax.tick_params(labelsize=8)
 

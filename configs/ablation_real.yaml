@@ -1,0 +1,34 @@
+# The ablation on real building geometry (reported apart from the synthetic table): CARMEN logs turned
+# into recordings by `egst carmen-to-bag` (eval.real_geometry: the building's map from the real scans at
+# the corrected poses, the robot's real trajectory, our simulated sensors along it). First make the bags:
+#   egst carmen-to-bag ../shared/data/carmen/intel-corrected.log.gz --out runs/realgeo/intel-90s --duration 90 --seed 300101
+#   egst carmen-to-bag ../shared/data/carmen/freiburg-079-corrected.log.gz --out runs/realgeo/fr079-90s --duration 90 --seed 300102
+# then: egst ablate --config configs/ablation_real.yaml --out runs/ablation-real
+# Buildings nobody on the project designed and no model trained on; recorded bags have no foam/glass/smoke
+# variants, so every row runs clean.
+recordings:
+  - {bag: runs/realgeo/intel-90s}
+  - {bag: runs/realgeo/fr079-90s}
+
+frontend: default
+mapper: configs/map_default.yaml
+
+rows:
+  truth: [clean]
+  ideal-scans: [clean]
+  lidar: [clean]
+  sonar-cone: [clean]
+  paper: [clean]
+  kiss-icp: [clean]
+  full: [clean]
+  no-scan-to-map: [clean]
+  no-loops: [clean]
+
+lidar:                          # as configs/ablation.yaml
+  loop_every: 10
+  loop_candidates: 1
+lidar_scan_every: 2
+
+figures:
+  enabled: true
+  frames: []
