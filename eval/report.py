@@ -154,6 +154,7 @@ def plot_trajectory(path: Path, traj: metrics.TrajectoryErrors, truth: Truth | N
     ax.plot(traj.aligned[:, 0], traj.aligned[:, 1], "-", color="tab:red", lw=1.5,
             label=f"estimate (aligned), ATE {traj.ate_rmse:.3f} m")
     ax.plot(*traj.truth[0, :2], "ko", ms=6)
+    _zoom(ax, np.vstack([traj.truth[:, :2], traj.aligned[:, :2]]), 1.0)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
@@ -183,10 +184,17 @@ def plot_map(path: Path, grid: AlignedMap, truth: Truth, traj: metrics.Trajector
     occ = grid.occupied_points()
     ax.plot(occ[:, 0], occ[:, 1], "s", color="tab:blue", ms=1.5, label="produced map (p >= 0.65)")
     ax.plot(traj.truth[:, 0], traj.truth[:, 1], "k-", lw=0.8, label="ground-truth path")
+    _zoom(ax, traj.truth[:, :2], metrics.ARRAY_RANGE + 1.0)  # what the array could see: a big building stays readable
     ax.set_aspect("equal")
     ax.legend(loc="best", fontsize=10, markerscale=4)
     ax.set_title("Map over the truth", fontsize=13)
     _save(plt, fig, path)
+
+
+def _zoom(ax, xy: np.ndarray, margin: float) -> None:
+    lo, hi = xy.min(0) - margin, xy.max(0) + margin
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
 
 
 def _walls(ax, segments: np.ndarray, colour: str = "0.5", lw: float = 1.5, label: str | None = None) -> None:

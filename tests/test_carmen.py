@@ -81,3 +81,44 @@ def test_real_intel_log():
     assert np.all(np.diff(log.stamps) > 0)
     step = np.hypot(*np.diff(log.poses[:, :2], axis=0).T)
     assert step.max() < 2.0  # corrected poses form a continuous path
+
+
+def _square_log(tmp_path: Path, n: int = 12) -> Path:
+    """A robot driving along x inside a 6 x 4 m room, 361-beam front laser scans ray-cast from it."""
+    from egst_graph.raycast import cast
+    from egst_graph.world import polygon_segments
+
+    walls = polygon_segments(np.array([[-1, -2], [5, -2], [5, 2], [-1, 2]], float))
+    angles = front_angles(361)
+    lines = []
+    for k in range(n):
+        pose = np.array([0.3 * k, 0.0, 0.0])
+        d = cast(np.broadcast_to(pose[:2], (361, 2)), angles + pose[2], walls, 80.0).distance
+        lines.append(_flaser(np.where(np.isfinite(d), d, 81.91), pose, 1.0 + k))
+    return _write(tmp_path, lines)
+
+
+def test_real_geometry_world_follows_the_scanned_walls(tmp_path):
+    from egst_graph.world import point_segment_distance
+    from eval.real_geometry import building_map, world_from_grid
+
+    log = read_carmen(_square_log(tmp_path))
+    world = world_from_grid(building_map(log), "square", log.poses[0])
+    # Every wall the laser saw (x = 5, y = +-2) has world segments within two cells of it.
+    seen = np.array([[5.0, 0.0], [5.0, 1.5], [2.0, 2.0], [2.0, -2.0], [4.0, -2.0]])
+    assert point_segment_distance(seen, world.segments).min(axis=1).max() < 0.1
+
+
+def test_carmen_recording_simulates_along_the_real_trajectory(tmp_path):
+    from eval.real_geometry import RealGeometryConfig, carmen_recording
+
+    log = read_carmen(_square_log(tmp_path))
+    rec, truth = carmen_recording(log, RealGeometryConfig(max_duration=4.0))
+    assert len(truth.frame_stamps) >= 9  # 3 Hz for 4 s
+    # the truth follows the log's poses (time shifted to start at 0): x = 0.3 m per second
+    np.testing.assert_allclose(truth.poses[:, 0], 0.3 * truth.frame_stamps, atol=1e-6)
+    # the front wall is 5 m - x ahead: the forward sensor (us_01) reads it once within range
+    first = rec.frames()[-1]
+    expected = 5.0 - truth.poses[-1, 0] - rec.ring.mounts[0, 0]
+    assert first.ranges[0] == pytest.approx(expected, abs=0.1)
+    assert truth.meta["real_geometry"] and rec.lidar is not None and rec.mocap is not None

@@ -193,3 +193,51 @@ def test_rates():
     r = metrics.rates(np.arange(0, 10.01, 1 / 3), np.full(31, 20.0))
     assert r["hz"] == pytest.approx(3.0)
     assert r["ms_median"] == 20.0 and r["compute_hz"] == pytest.approx(50.0)
+
+
+def test_evaluate_run_writes_metrics_and_figures(tmp_path):
+    import json
+
+    from backend.occupancy import OccupancyGrid
+    from egst_graph.frames import Truth, scan_angles
+    from egst_graph.outputs import write_tum
+    from egst_graph.raycast import cast
+    from eval.report import evaluate_run
+
+    seg = _square_room()
+    t = np.linspace(0, 20, 61)
+    truth_poses = np.column_stack([1.0 + 2.0 * t / 20, 2.0 + 0.5 * np.sin(t / 3), 0.1 * t])
+    # The run lives in its own frame (rotated, shifted), its map too; the metrics must not care.
+    frame = np.array([-3.0, 1.0, 0.8])
+    est = se2.compose(se2.inverse(frame), truth_poses)
+    grid = OccupancyGrid(0.05)
+    angles = scan_angles(360)
+    for p_true, p_est in zip(truth_poses, est):
+        d = cast(np.broadcast_to(p_true[:2], (360, 2)), angles + p_true[2], seg, 5.0).distance
+        grid.integrate(p_est, d, angles, max_range=5.0)
+    write_tum(tmp_path / "trajectory.tum", t, est)
+    grid.save(tmp_path)
+    truth = Truth(t, truth_poses, np.full((61, 720), np.inf), seg, np.zeros(len(seg), int))
+    m = evaluate_run(tmp_path, truth)
+    assert m["trajectory"]["ate_m"] < 1e-6
+    assert m["map"]["f1"] > 0.95
+    assert json.loads((tmp_path / "metrics.json").read_text())["trajectory"]["poses"] == 61
+    for name in ("trajectory.png", "error.png", "map_truth.png"):
+        assert (tmp_path / name).stat().st_size > 10_000
+
+
+def test_relative_covariances_are_recovered_from_composed_odometry():
+    gtsam = pytest.importorskip("gtsam")
+    from eval.report import relative_from_composed
+
+    rng = np.random.default_rng(4)
+    rel = np.column_stack([rng.uniform(0, 0.2, 30), rng.uniform(-0.05, 0.05, 30), rng.uniform(-0.2, 0.2, 30)])
+    rel_cov = np.array([np.diag(rng.uniform(0.5, 2.0, 3)) * 1e-4 for _ in range(30)])
+    poses, covs = [np.zeros(3)], [np.zeros((3, 3))]
+    for u, s in zip(rel[1:], rel_cov[1:]):  # GTSAM's propagation: S_k = Ad(u^-1) S_{k-1} Ad(u^-1)^T + S_u
+        g = gtsam.Pose2(*u).inverse().AdjointMap()
+        poses.append(se2.compose(poses[-1], u))
+        covs.append(g @ covs[-1] @ g.T + s)
+    got_rel, got_cov = relative_from_composed(np.array(poses), np.array(covs))
+    np.testing.assert_allclose(got_rel, rel[1:], atol=1e-12)
+    np.testing.assert_allclose(got_cov, rel_cov[1:], atol=1e-12)
