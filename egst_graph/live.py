@@ -255,9 +255,10 @@ class LiveSession:
 
     def refresh(self) -> None:
         """Write trajectory.tum, the map and run.json as they stand now (each atomically)."""
-        if len(self.stamps):
-            self._write_trajectory()
-            self.mapper.grid.save(self.out_dir)
+        with self.timer.stage("refresh"):  # between frames; it grows with the trajectory's length
+            if len(self.stamps):
+                self._write_trajectory()
+                self.mapper.grid.save(self.out_dir)
         write_run_json(self.out_dir / "run.json", self.summary())
 
     def finish(self) -> dict[str, Any]:
