@@ -52,6 +52,7 @@ class BaselineConfig(_Section):
     icp_max_move: tuple[float, float] = Field((0.10, 1.0), description="ICP may move the correlative match by m, deg")
     search_xy: float = Field(0.5, gt=0.0, le=5.0, description="correlative search half-window around the prediction, m")
     search_yaw_deg: float = Field(40.0, gt=0.0, le=180.0, description="correlative search half-window, deg")
+    coarse_candidates: int = Field(8, ge=1, le=200, description="distinct coarse poses refined per search")
     prior_weights: tuple[float, float] = Field(
         (0.10, 0.10), description="score paid per metre / radian away from the constant-velocity prediction")
     wide_xy: float = Field(1.5, gt=0.0, le=10.0, description="retry window when the first match is poor, m")
@@ -244,11 +245,13 @@ class ScanToMapOdometry:
                 centre = se2.compose(last, 0.5 * step)
                 half_xy = cfg.search_xy + 0.5 * float(np.hypot(step[0], step[1]))
                 half_yaw = np.radians(cfg.search_yaw_deg) + 0.5 * abs(float(step[2]))
-                pose, score = matcher.match(probe, centre, half_xy, half_yaw, guess, cfg.prior_weights)
+                pose, score = matcher.match(probe, centre, half_xy, half_yaw, guess, cfg.prior_weights,
+                                            cfg.coarse_candidates)
                 if score < cfg.min_score:
                     # A scan that mostly sees new space scores low at its true pose too; a far-away
                     # pose must fit clearly better before it is believed.
-                    wide, wide_score = matcher.match(probe, last, cfg.wide_xy, np.radians(cfg.wide_yaw_deg))
+                    wide, wide_score = matcher.match(probe, last, cfg.wide_xy, np.radians(cfg.wide_yaw_deg),
+                                                     candidates=cfg.coarse_candidates)
                     if wide_score > score + cfg.wide_margin:
                         pose, score = wide, wide_score
                 pose = polish(self.registration, source, self.local_map, pose, cfg)
@@ -451,7 +454,8 @@ def _close_loops(k: int, points: np.ndarray, graph: PoseGraph, submaps: list[Sub
     registration = get_registration(_kiss_config(cfg))
     for _, s in candidates[: cfg.loop_candidates]:
         guess = se2.between(graph.pose(s.anchor), current)
-        pose, _ = s.matcher().match(probe, guess, cfg.loop_xy, np.radians(cfg.loop_yaw_deg))
+        pose, _ = s.matcher().match(probe, guess, cfg.loop_xy, np.radians(cfg.loop_yaw_deg),
+                                    candidates=cfg.coarse_candidates)
         pose = polish(registration, source, s.voxels(cfg), pose, cfg)
         fit = fitness(source, pose, s)
         if fit >= cfg.loop_fitness:
