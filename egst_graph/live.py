@@ -42,7 +42,8 @@ from egst_graph.outputs import StageTimer, write_egst_bag, write_run_json, write
 
 
 class LiveConfig(_Section):
-    refresh_s: float = Field(2.0, gt=0.0, le=3600.0, description="period of the output refresh in --out DIR")
+    refresh_s: float = Field(2.0, gt=0.0, le=3600.0, description="period of the output refresh in --out DIR "
+                             "(longer once a refresh takes over 5 % of it)")
     status_s: float = Field(1.0, gt=0.0, le=60.0, description="period of the status line")
     latency_window: int = Field(100, ge=1, le=100_000, description="frames in the status line's latency figures")
     egst_bag: bool = Field(False, description="also write the egst/ bag at the end; keeps every frame's "
@@ -216,6 +217,7 @@ class LiveSession:
         self._kept: list[tuple[FrontendStep, Any]] | None = [] if cfg.egst_bag else None
         self._t_start = time.time()
         self._last_refresh = self._last_status = time.perf_counter()
+        self._refresh_every = cfg.refresh_s
 
     # --- per frame ---------------------------------------------------------------------------
 
@@ -244,9 +246,11 @@ class LiveSession:
                 on_pose(p)
             yield p
             now = time.perf_counter()
-            if now - self._last_refresh >= self.cfg.refresh_s:
+            if now - self._last_refresh >= self._refresh_every:
                 self.refresh()
-                self._last_refresh = now
+                self._last_refresh = time.perf_counter()
+                # Rewriting a long trajectory takes a while: keep refreshing to <= 5 % of the time.
+                self._refresh_every = max(self.cfg.refresh_s, 20.0 * (self._last_refresh - now))
             if status and now - self._last_status >= self.cfg.status_s:
                 self._print_status()
                 self._last_status = now
