@@ -1,7 +1,8 @@
 """What the learned front end is measured against: classical answers from the same readings.
 
 Scans: the raw readings as points on the sensor axes, and three classical interpolations of
-them into 720 beams. Motion: zero motion, and kiss-icp odometry over consecutive scans.
+them into 720 beams. Motion: zero motion, kiss-icp odometry over consecutive scans, and a
+linear least-squares fit from the echoes' frame-to-frame changes to the motion.
 """
 
 from __future__ import annotations
@@ -115,3 +116,38 @@ def kiss_icp_motions(scans: np.ndarray, voxel_size: float = 0.1, max_range: floa
         t = odom.last_pose
         poses[f] = (t[0, 3], t[1, 3], np.arctan2(t[1, 0], t[0, 0]))
     return se2.relative_chain(poses)
+
+
+def echo_change_features(data_state: np.ndarray, data_range: np.ndarray, rec: np.ndarray, index: np.ndarray,
+                         lags: int = 3, clip: float = 0.3) -> np.ndarray:
+    """Per frame: how far each sensor's echo moved over the last 1..``lags`` frames (0 where either
+    reading is not an echo, clipped: a jump to another surface is not motion), the both-echo
+    flags, and a constant. ``(F, lags * 2N + 1)``; frames without ``lags`` predecessors get zeros."""
+    n = len(rec)
+    cols = []
+    for lag in range(1, lags + 1):
+        prev = np.maximum(np.arange(n) - lag, 0)
+        same = (rec[prev] == rec) & (index >= lag)
+        both = (data_state == ECHO) & (data_state[prev] == ECHO) & same[:, None]
+        cols += [np.where(both, data_range - data_range[prev], 0.0).clip(-clip, clip), both.astype(float)]
+    return np.concatenate(cols + [np.ones((n, 1))], axis=1)
+
+
+class EchoChangeRegression:
+    """Linear least squares from the echo changes to the motion: the classical, learned-in-one-
+    solve odometry of a sonar ring (fitted on the training split, like the network)."""
+
+    def __init__(self, lags: int = 3) -> None:
+        self.lags = lags
+        self.weights: np.ndarray | None = None
+
+    def fit(self, data) -> "EchoChangeRegression":
+        x = echo_change_features(data.state, data.range, data.rec, data.index, self.lags)
+        use = data.index > 0
+        self.weights = np.linalg.lstsq(x[use], data.motion[use], rcond=None)[0]
+        return self
+
+    def predict(self, data) -> np.ndarray:
+        if self.weights is None:
+            raise RuntimeError("EchoChangeRegression.predict before fit")
+        return echo_change_features(data.state, data.range, data.rec, data.index, self.lags) @ self.weights

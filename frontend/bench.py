@@ -7,7 +7,9 @@ in four groups: the paper-room family and the varied worlds, each clean and with
 and foam together. Numbers are SPEC section 4: scan Chamfer and MHD in ``base_link`` (beams
 beyond 5 m left out of both sides), per-beam range MAE where the scan is confident, relative
 pose error per frame (median translation in mm and yaw in degrees), NEES and the fraction
-inside the 95 % chi-square bound, and batch-1 inference time on one CPU thread.
+inside the 95 % chi-square bound, and batch-1 inference time on one CPU thread. Baselines in
+the same tables: raw readings, classical interpolations, zero motion, a linear fit on echo
+changes (fitted on the training split of ``--train-config``) and kiss-icp on generated scans.
 """
 
 from __future__ import annotations
@@ -22,10 +24,11 @@ import numpy as np
 import torch
 
 from eval.metrics import chamfer_mhd, consistency, scan_errors, scan_points
-from frontend.baselines import classical_scans, kiss_icp_motions, raw_points
+from frontend.baselines import EchoChangeRegression, classical_scans, kiss_icp_motions, raw_points
 from frontend.data import PAPER_FAMILY, DataConfig, FrameData, build_split
 from frontend.checkpoint import model_paths
 from frontend.inference import DEFAULT_MODEL, FrontEnd, rollout
+from frontend.train import load_config
 
 GROUPS = {"paper-room family": PAPER_FAMILY,
           "varied worlds": ("l-room", "corridor", "doorway", "cylinders", "clutter")}
@@ -99,7 +102,8 @@ def inference_ms(front: FrontEnd, n: int = 200) -> dict[str, float]:
     return {"median_ms": float(np.median(times)), "p95_ms": float(np.percentile(times, 95))}
 
 
-def bench(models: dict[str, FrontEnd], sets: dict[str, FrameData]) -> dict[str, dict]:
+def bench(models: dict[str, FrontEnd], sets: dict[str, FrameData],
+          regression: EchoChangeRegression | None = None) -> dict[str, dict]:
     report: dict[str, dict] = {}
     geometry = next(iter(models.values())).geometry
     for name, data in sets.items():
@@ -107,6 +111,8 @@ def bench(models: dict[str, FrontEnd], sets: dict[str, FrameData]) -> dict[str, 
         for cname, scans in classical_scans(data.state, data.range, geometry).items():
             rows[f"classical {cname}"] = _scan_numbers(scans, data)
         rows["zero motion"] = _motion_numbers(np.zeros((len(data), 3)), data)
+        if regression is not None:
+            rows["linear fit on echo changes"] = _motion_numbers(regression.predict(data), data)
         for mname, front in models.items():
             out = rollout(front.net, data, front.threshold)
             rows[f"{mname} scan"] = _scan_numbers(out.scan, data, out.confidence >= front.threshold)
@@ -134,6 +140,8 @@ def main(argv: list[str] | None = None) -> None:
                    help="[NAME=]model file (repeat); default: the shipped model")
     p.add_argument("--seeds", type=int, default=3, help="test world seeds per world and group")
     p.add_argument("--cache", default="runs/cache")
+    p.add_argument("--train-config", default="configs/train_default.yaml",
+                   help="its training split fits the linear echo-change baseline")
     p.add_argument("--json", default=None, help="also write the numbers here")
     p.add_argument("--record", action="store_true",
                    help="store the numbers in the first model's JSON (key 'heldout'), as the shipped model has them")
@@ -142,7 +150,8 @@ def main(argv: list[str] | None = None) -> None:
     models = {name: FrontEnd.load(path) for name, path in specs}
     sets = test_sets(a.seeds, a.cache)
     timing = {n: inference_ms(f) for n, f in models.items()}
-    report = bench(models, sets)
+    regression = EchoChangeRegression().fit(build_split(load_config(a.train_config).data, "train"))
+    report = bench(models, sets, regression)
     print_report(report)
     for n, t in timing.items():
         print(f"\n{n}: inference {t['median_ms']:.2f} ms per frame median ({t['p95_ms']:.2f} p95), batch 1, 1 thread")
