@@ -137,3 +137,17 @@ def test_ddp_with_two_processes_on_gloo(tmp_path):
     assert np.isfinite(meta["history"][0]["train"]["total"])
     net, _, _ = load_model(tmp_path / "model")
     assert isinstance(net, FrontendNet)
+
+
+def test_shipped_default_model_loads_and_runs():
+    from frontend.inference import DEFAULT_MODEL
+
+    if not DEFAULT_MODEL.with_suffix(".safetensors").is_file():
+        pytest.skip(f"no shipped model at {DEFAULT_MODEL}.safetensors")
+    front = FrontEnd.load(None)
+    assert front.geometry.mismatch(RingGeometry.from_config(RingConfig())) is None
+    assert DEFAULT_MODEL.with_suffix(".safetensors").stat().st_size < 8e6
+    assert front.meta["calibration"]["temperature"] > 0
+    rec, _ = toy_recording(2, 4.0)
+    steps = [front.step(f) for f in rec.frames()]
+    assert np.all(np.linalg.eigvalsh(np.array([s.rel_cov for s in steps[1:]])) > 0)
