@@ -53,12 +53,13 @@ def main() -> None:
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA, help="folder with the *-corrected.log.gz files")
     ap.add_argument("--logs", nargs="*", default=list(LOGS), choices=list(LOGS))
     ap.add_argument("--out", type=Path, default=None, help="write each log's trajectory.tum/map there")
+    ap.add_argument("--every", type=int, default=None, help="use every N-th scan of every log (default: per log)")
     args = ap.parse_args()
     if not args.data.is_dir():
         raise SystemExit(f"error: {args.data}: no such folder (the CARMEN logs live in ../shared/data/carmen)")
     rows = []
     for name in args.logs:
-        step, _ = LOGS[name]
+        step = args.every or LOGS[name][0]
         rows.append(bench(name, args.data, step, args.out))
         r = rows[-1]
         print(f"{name}: ATE {r['ate_m']:.3f} m, {r['wall_s']:.0f} s", flush=True)

@@ -4,9 +4,10 @@ One scan's path through the code:
 
 1. **Local SLAM** (:class:`ScanToMapOdometry`): the scan (planar points, z = 0) is matched against
    kiss-icp's voxel-hash local map. As in Cartographer, a correlative scan matcher (an exhaustive
-   search over a window of poses, scored on a likelihood field of the local map) gives the start
-   pose, so large jumps between scans (the public CARMEN logs keep one scan per 0.5 m / 30 deg)
-   do not trap ICP; kiss-icp's point-to-point ICP then refines it, and the scan joins the map.
+   search over a window of poses, scored on a likelihood field of the local map, with a small cost
+   for leaving the constant-velocity prediction) finds the pose, so large jumps between scans (the
+   public CARMEN logs keep one scan per 0.5 m / 30 deg, with no odometry) do not trap ICP;
+   kiss-icp's point-to-point ICP then polishes it, and the scan joins the local map.
 2. **Submaps** (:class:`Submap`): every ``submap_scans`` scans form a submap, the scans' points in
    the frame of its first scan (its anchor), fixed once finished.
 3. **Loop closure**: every ``loop_every`` scans, the finished submaps near the current estimate
@@ -200,7 +201,6 @@ def _kiss_config(cfg: BaselineConfig):
     kc.data.max_range, kc.data.min_range, kc.data.deskew = cfg.max_range, cfg.min_range, False
     kc.mapping.voxel_size = cfg.voxel_size
     kc.registration.max_num_threads = 1  # SPEC: rates on one core
-    kc.adaptive_threshold.fixed_threshold = cfg.icp_sigma
     return kc
 
 
@@ -386,7 +386,7 @@ def run_baseline(stamps: np.ndarray, ranges: np.ndarray, angles: np.ndarray, cfg
     cfg = cfg or BaselineConfig()
     mount = np.zeros(3) if mount is None else np.asarray(mount, float)
     stamps, ranges, angles = np.asarray(stamps, float), np.asarray(ranges, float), np.asarray(angles, float)
-    if ranges.ndim != 2 or ranges.shape[1] != len(angles) or len(ranges) != len(stamps):
+    if ranges.ndim != 2 or angles.ndim != 1 or ranges.shape[1] != len(angles) or len(ranges) != len(stamps):
         raise ValueError(f"scans {ranges.shape}, angles {angles.shape}, stamps {stamps.shape} do not fit")
     odometry = ScanToMapOdometry(cfg)
     graph = PoseGraph(incremental=True)
@@ -398,7 +398,7 @@ def run_baseline(stamps: np.ndarray, ranges: np.ndarray, angles: np.ndarray, cfg
     frame_ms = np.zeros(len(stamps))
     for k in range(len(stamps)):
         t0 = time.perf_counter()
-        points = scan_to_points(ranges[k], angles[k] if angles.ndim == 2 else angles, cfg)
+        points = scan_to_points(ranges[k], angles, cfg)
         scans.append(points)
         pose = odometry.register(points)
         if k == 0:
@@ -428,8 +428,7 @@ def run_baseline(stamps: np.ndarray, ranges: np.ndarray, angles: np.ndarray, cfg
     poses = se2.compose(laser_poses, unmount)
     grid = OccupancyGrid(cfg.map_resolution)
     for k in range(len(stamps)):
-        grid.integrate(laser_poses[k], ranges[k], angles[k] if angles.ndim == 2 else angles,
-                       max_range=cfg.map_max_range)
+        grid.integrate(laser_poses[k], ranges[k], angles, max_range=cfg.map_max_range)
     return BaselineResult(stamps, poses, se2.compose(np.array(odometry.poses), unmount), loops, grid,
                           frame_ms, mount)
 
