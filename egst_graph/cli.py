@@ -233,7 +233,7 @@ def live(
             frames, errors, driver = replay_frames(rec, rate, stop.is_set), None, None
         else:
             driver = A21Driver(drv_cfg)
-            frames = InThread(driver.frames(stop.is_set), stop)
+            frames = InThread(driver.frames(stop.is_set), stop, live_cfg.max_backlog)
 
             def errors() -> dict:
                 return {**driver.stats.summary(), "dropped_frames": frames.dropped}

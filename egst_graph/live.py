@@ -46,6 +46,8 @@ class LiveConfig(_Section):
                              "(longer once a refresh takes over 5 % of it)")
     status_s: float = Field(1.0, gt=0.0, le=60.0, description="period of the status line")
     latency_window: int = Field(100, ge=1, le=100_000, description="frames in the status line's latency figures")
+    max_backlog: int = Field(10, ge=1, le=10_000, description="frames waiting for the mapper before the oldest "
+                             "is dropped (bounds latency: about 3 s at 3 Hz)")
     egst_bag: bool = Field(False, description="also write the egst/ bag at the end; keeps every frame's "
                            "generated scan in memory (about 12 KB a frame), so off for long runs")
 
@@ -126,7 +128,7 @@ class InThread:
     and the mapper sees a gap, which it knows how to bridge.
     """
 
-    def __init__(self, frames: Iterable[TimedFrame], stop: threading.Event, maxsize: int = 30) -> None:
+    def __init__(self, frames: Iterable[TimedFrame], stop: threading.Event, maxsize: int = 10) -> None:
         self.frames, self.stop = frames, stop
         self.dropped = 0
         self._q: queue.Queue = queue.Queue(maxsize)

@@ -116,7 +116,8 @@ def bench_pty(args) -> None:
     session = LiveSession(front_end(args, bot.world, bot.pose), Mapper(GEOMETRY), tmp / "out", errors=drv.stats.summary)
     t0 = time.perf_counter()
     threading.Timer(args.seconds, stop.set).start()
-    for _ in session.poses(InThread(drv.frames(stop.is_set), stop)):
+    frames = InThread(drv.frames(stop.is_set), stop, session.cfg.max_backlog)
+    for _ in session.poses(frames):
         pass
     emulator_stop.set()
     emulator.join()
@@ -134,7 +135,8 @@ def bench_pty(args) -> None:
         print(f"    {t[0]:7.0f}-{t[-1]:5.0f} s  {np.median(w):6.1f} / {np.percentile(w, 95):6.1f}")
     for name, s in session.timer.summary().items():
         print(f"  stage {name}: median {s['median_ms']:.1f} ms, p95 {s['p95_ms']:.1f} ms, max {s['max_ms']:.1f} ms")
-    print(f"  errors: {drv.stats.summary()}")
+    print(f"  errors: {drv.stats.summary()}, frames dropped (mapper behind by {session.cfg.max_backlog}): "
+          f"{frames.dropped}")
     print(f"  peak RSS {peak_rss_mb():.0f} MiB")
 
 
