@@ -96,6 +96,8 @@ class GridConfig(_Section):
     min_confidence: float = Field(0.3, ge=0.0, le=1.0, description="beams below this are left out of the map")
     max_range: float = Field(5.0, gt=0.0, le=50.0, description="m")
     free_beyond: bool = Field(False, description="a confident 'nothing within range' beam clears up to max_range")
+    free_margin: float = Field(0.25, ge=0.0, le=2.0, description="m short of a hit where clearing stops "
+                               "(about twice the scan's range noise, so noisy walls are not cleared)")
 
 
 class MapperConfig(_Section):
@@ -369,7 +371,7 @@ class Mapper:
     def _integrate(self, pose: np.ndarray, ranges: np.ndarray, conf: np.ndarray) -> None:
         gc = self.cfg.grid
         w = np.where(conf >= gc.min_confidence, conf, 0.0)
-        self.grid.integrate(pose, ranges, self.angles, w, gc.max_range, gc.free_beyond)
+        self.grid.integrate(pose, ranges, self.angles, w, gc.max_range, gc.free_beyond, gc.free_margin)
 
     # ---- results -----------------------------------------------------------------------------
     def __len__(self) -> int:

@@ -84,14 +84,17 @@ class OccupancyGrid:
     # ---- updates ----------------------------------------------------------------------------
     def integrate(self, pose: np.ndarray, ranges: np.ndarray, angles: np.ndarray,
                   weights: np.ndarray | None = None, max_range: float = 5.0,
-                  inf_is_free: bool = False) -> None:
+                  inf_is_free: bool = False, free_margin: float = 0.0) -> None:
         """Integrate one scan taken at ``pose`` (x, y, yaw of the scanner in the world).
 
         ``ranges (B,)`` along ``angles (B,)`` (in the scanner frame), SPEC encoding: a finite
         range within ``max_range`` marks its end cell occupied and the cells before it free; a
         finite range beyond ``max_range`` (and ``+inf`` if ``inf_is_free``) clears up to
         ``max_range``; ``-inf`` / ``nan`` / ``+inf`` otherwise say nothing. ``weights (B,)`` in
-        [0, 1] scale each beam's update (a generated scan's confidence).
+        [0, 1] scale each beam's update (a generated scan's confidence). ``free_margin`` (m) keeps
+        the free-space update that far short of a hit: with noisy ranges the wall's true cell is
+        often before the reported end point, and clearing it would leave only the cells behind
+        the wall occupied.
         """
         ranges = np.asarray(ranges, float).reshape(-1)
         angles = np.asarray(angles, float).reshape(-1)
@@ -116,7 +119,8 @@ class OccupancyGrid:
 
         # Free space: samples every half cell, up to half a cell before the end point.
         s = np.arange(int(np.ceil(2 * length.max()))) * 0.5
-        keep = s[None, :] < (length[:, None] - 0.5)
+        short = np.where(hit, max(0.5, free_margin / self.resolution), 0.5)
+        keep = s[None, :] < (length[:, None] - short[:, None])
         free_c = np.floor(o[0] + d[:, 0:1] * s).astype(np.int64)[keep]
         free_r = np.floor(o[1] + d[:, 1:2] * s).astype(np.int64)[keep]
         free_w = np.broadcast_to(w[:, None], keep.shape)[keep]

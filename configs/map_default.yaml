@@ -56,3 +56,4 @@ grid:                     # the occupancy map (SPEC section 3)
   min_confidence: 0.3     # beams below this are left out of the map
   max_range: 5.0          # m
   free_beyond: false      # a confident "nothing within range" beam clears up to max_range
+  free_margin: 0.25       # m short of a hit where clearing stops (about twice the scan's range noise)

@@ -95,3 +95,16 @@ def test_png_with_trajectory(tmp_path):
     path = grid.save_png(tmp_path / "map.png", {"estimate": np.array([[0, 0, 0], [1, 0.5, 0]])})
     img = np.asarray(Image.open(path))
     assert img.ndim == 3 and (img[..., 0] > 200).any() & (img[..., 1] < 60).any()
+
+
+def test_free_margin_stops_clearing_short_of_the_hit():
+    plain, kept = OccupancyGrid(0.05), OccupancyGrid(0.05)
+    plain.integrate(np.zeros(3), np.array([2.0]), np.zeros(1))
+    kept.integrate(np.zeros(3), np.array([2.0]), np.zeros(1), free_margin=0.3)
+    x = np.arange(0.025, 2.0, 0.05)
+    rc = kept.cells(np.stack([x, np.full_like(x, 0.001)], 1))
+    cleared_plain = plain.logodds[rc[:, 0], rc[:, 1]] < 0
+    cleared_kept = kept.logodds[rc[:, 0], rc[:, 1]] < 0
+    assert cleared_plain.all()  # up to the cell before the hit
+    assert cleared_kept[x < 1.7].all() and not cleared_kept[x > 1.7].any()  # 0.3 m short of it
+    assert np.allclose(kept.occupied_points(0.6), [[2.025, 0.025]])
