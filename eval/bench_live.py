@@ -15,7 +15,8 @@ resident memory as the run grows, and the peak RSS.
     OMP_NUM_THREADS=1 .venv/bin/python eval/bench_live.py replay --hours 2
 
 The front end is the shipped model (``--model`` for another); ``--oracle`` uses the truth with
-noise instead (for the plumbing alone, or before a model exists).
+noise instead (for the plumbing alone). The back end is the iSAM2 graph with the default config;
+``--backend none`` is the paper's plain composition (what the live path costs without the graph).
 """
 
 from __future__ import annotations
@@ -81,6 +82,13 @@ def front_end(args, world, pose_at):
     return FrontEnd.load(args.model)
 
 
+def mapper(args):
+    from backend.mapper import Mapper
+    from egst_graph.pipeline import mapper_config
+
+    return Mapper(GEOMETRY, mapper_config(None, args.backend))
+
+
 def windows(x: np.ndarray, n: int) -> list[np.ndarray]:
     return [w for w in np.array_split(x, n) if len(w)]
 
@@ -95,7 +103,6 @@ def _emulate(links: list[str], protocol: str, garbage: float, world: str, seed: 
 
 
 def bench_pty(args) -> None:
-    from backend.mapper import Mapper
     from egst_graph.driver import A21Driver, DriverConfig, port_links
     from egst_graph.emulator import SimulatedRobot
     from egst_graph.live import InThread, LiveSession
@@ -113,7 +120,7 @@ def bench_pty(args) -> None:
         time.sleep(0.05)
     drv = A21Driver(DriverConfig(protocol=args.protocol, ports=tuple(links), schedule=args.schedule))
     stop = threading.Event()
-    session = LiveSession(front_end(args, bot.world, bot.pose), Mapper(GEOMETRY), tmp / "out", errors=drv.stats.summary)
+    session = LiveSession(front_end(args, bot.world, bot.pose), mapper(args), tmp / "out", errors=drv.stats.summary)
     t0 = time.perf_counter()
     threading.Timer(args.seconds, stop.set).start()
     frames = InThread(drv.frames(stop.is_set), stop, session.cfg.max_backlog)
@@ -127,7 +134,7 @@ def bench_pty(args) -> None:
     lat = np.array(session.latency_ms)
     stamps = np.array(session.stamps)
     print(f"pty: {args.protocol} {args.schedule}, world {args.world}, {wall:.0f} s wall, {len(lat)} frames "
-          f"({len(lat) / wall:.2f} Hz), front end {'oracle' if args.oracle else 'learned'}")
+          f"({len(lat) / wall:.2f} Hz), front end {'oracle' if args.oracle else 'learned'}, backend {args.backend}")
     print(f"  latency last byte -> pose: median {np.median(lat):.1f} ms, p95 {np.percentile(lat, 95):.1f} ms, "
           f"max {lat.max():.1f} ms")
     print("  by window of the run (median / p95 ms):")
@@ -160,7 +167,6 @@ def _write_long_bag(path: str, hours: float, world: str, seed: int) -> None:
 
 
 def bench_replay(args) -> None:
-    from backend.mapper import Mapper
     from egst_graph.bag import read_bag
     from egst_graph.frames import PoseStream
     from egst_graph.live import LiveSession, replay_frames
@@ -183,7 +189,7 @@ def bench_replay(args) -> None:
     frames = rec.frames()
     print(f"read {len(rec.ultrasonic.stamps)} echoes, {len(frames)} frames; RSS {rss0:.0f} -> {rss_mb():.0f} MiB",
           flush=True)
-    session = LiveSession(front_end(args, make_world(args.world, args.seed), traj.at), Mapper(GEOMETRY),
+    session = LiveSession(front_end(args, make_world(args.world, args.seed), traj.at), mapper(args),
                           Path(tempfile.mkdtemp(prefix="bench-live-out-")))
     marks = set(np.linspace(0, len(frames) - 1, 11).astype(int).tolist())
     print("   frame   bag time   wall s   RSS MiB   latency median / p95 since the last line (ms)", flush=True)
@@ -218,6 +224,7 @@ def main() -> None:
     ap.add_argument("--windows", type=int, default=6, help="pty: windows in the latency-over-time table")
     ap.add_argument("--model", help="front-end model (default: shipped)")
     ap.add_argument("--oracle", action="store_true", help="truth with noise instead of the learned front end")
+    ap.add_argument("--backend", default="graph", choices=["graph", "none"], help="none = plain composition")
     args = ap.parse_args()
     bench_pty(args) if args.mode == "pty" else bench_replay(args)
 
