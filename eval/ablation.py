@@ -509,6 +509,7 @@ def run_ablation(cfg: AblationConfig, out: str | Path, config_source: str = "con
     rows = [Row(m, METHODS[m].label, METHODS[m].about, c, []) for m, conditions in cfg.rows.items() for c in conditions]
     conditions = list(dict.fromkeys(c for cs in cfg.rows.values() for c in cs))
     out.mkdir(parents=True, exist_ok=True)
+    cfg = _snapshot_mapper(cfg, out)
     start = time.time(), time.process_time()
     with _progress(progress) as bar:
         total = len(cfg.recordings) * (len(rows) + len(conditions))
@@ -548,6 +549,20 @@ def run_ablation(cfg: AblationConfig, out: str | Path, config_source: str = "con
     atomic_write_text(out / "ablation.csv", csv_text(rows))
     _write_json(out, cfg, header, rows, start)
     return rows, text
+
+
+def _snapshot_mapper(cfg: AblationConfig, out: Path) -> AblationConfig:
+    """Every row reads the back-end config from ``out/mapper.yaml``, a copy taken now: all rows run
+    with the same settings even if the source file is edited during a long run."""
+    if cfg.mapper is None:
+        return cfg
+    if not Path(cfg.mapper).is_file():
+        raise AblationError(f"mapper: {cfg.mapper}: no such back-end config file")
+    from egst_graph.outputs import atomic_write_text
+
+    snapshot = atomic_write_text(out / "mapper.yaml", f"# copy of {cfg.mapper} taken at the start of the run\n"
+                                 + Path(cfg.mapper).read_text())
+    return cfg.model_copy(update={"mapper": str(snapshot)})
 
 
 def _case(spec: RecordingSpec, condition: str, out: Path, cfg: AblationConfig, frontends: FrontEnds,

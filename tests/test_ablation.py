@@ -121,3 +121,16 @@ def test_small_ablation_writes_the_table(tmp_path):
     full = next(r for r in saved["rows"] if r["method"] == "full")["results"][0]
     assert full["recording"] == "series-1-300001" and full["metrics"]["poses"] > 30
     assert (tmp_path / "runs" / "series-1-300001" / "clean" / "full" / "trajectory.tum").is_file()
+
+
+def test_rows_read_a_copy_of_the_back_end_config(tmp_path):
+    from eval.ablation import _snapshot_mapper
+
+    source = tmp_path / "map.yaml"
+    source.write_text("backend: graph\n")
+    cfg = _snapshot_mapper(AblationConfig(recordings=[{"world": "series-1", "seed": 300001}], mapper=str(source)),
+                           tmp_path / "out")
+    source.write_text("backend: none\n")  # edited while the ablation runs
+    assert cfg.mapper == str(tmp_path / "out" / "mapper.yaml") and "backend: graph" in open(cfg.mapper).read()
+    with pytest.raises(AblationError, match="no such back-end config"):
+        _snapshot_mapper(AblationConfig(recordings=[{"world": "series-1", "seed": 1}], mapper="nope.yaml"), tmp_path)
