@@ -39,12 +39,22 @@ ROS_XY_YAW = np.array([0, 1, 5])  # where x, y, yaw sit in ROS's (x, y, z, roll,
 # ---------------------------------------------------------------------------------------------
 # atomic files and folders
 
+def _current_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _current_umask()
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temp file beside it; the old file stays intact on failure."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600; readers (map_server, evo) may be other users
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()

@@ -182,3 +182,13 @@ def test_stage_timer_counts_a_failing_stage() -> None:
         with timer.stage("map"):
             raise KeyError("x")
     assert timer.summary()["map"]["frames"] == 1
+
+
+
+def test_atomic_files_get_the_usual_mode_not_mkstemps_0600(tmp_path):
+    import stat
+
+    from egst_graph import outputs
+
+    path = outputs.atomic_write_text(tmp_path / "map.yaml", "x")
+    assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~outputs._UMASK
