@@ -1,10 +1,11 @@
-# The shipped front end (egst_graph/models/default):
-#   egst train --config configs/train_default.yaml --out runs/default
-# Sized to train on 2 shared CPU cores in about 30 minutes, data generation included.
+# The shipped front end (egst_graph/models/default) was trained with DDP, one process per core:
+#   torchrun --nproc_per_node 2 .venv/bin/egst train --config configs/train_default.yaml --out runs/default
+# (12 minutes on 2 shared CPU cores, plus about 10 for generating the data; batch_size is per
+# process, so this is a global batch of 128). A single process: egst train --config ... --out ...
 # Every key is documented in frontend/train.py (TrainConfig), frontend/data.py (DataConfig),
 # frontend/model.py (ModelConfig) and frontend/losses.py (LossConfig).
 seed: 0
-epochs: 1
+epochs: 2
 batch_size: 64
 lr: 0.002
 weight_decay: 0.0001
