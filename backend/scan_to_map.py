@@ -31,19 +31,6 @@ class Match:
     rms: float  # m, weighted point-to-line residual
 
 
-def pose_matrix(pose: np.ndarray) -> np.ndarray:
-    """4x4 homogeneous transform of a planar pose (kiss-icp's pose type)."""
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    t = np.eye(4)
-    t[:2, :2] = [[c, -s], [s, c]]
-    t[:2, 3] = pose[:2]
-    return t
-
-
-def matrix_pose(t: np.ndarray) -> np.ndarray:
-    return np.array([t[0, 3], t[1, 3], np.arctan2(t[1, 0], t[0, 0])])
-
-
 def _xyz(points: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.c_[points, np.zeros(len(points))], dtype=np.float64)
 
@@ -71,7 +58,7 @@ class LocalMap:
     def add(self, pose: np.ndarray, local_points: np.ndarray) -> None:
         """Add points seen from ``pose`` and forget those farther than ``radius`` from it."""
         if len(local_points):
-            self._map.update(_xyz(local_points), pose_matrix(pose))
+            self._map.update(_xyz(local_points), se2.to_matrix(pose))
             self._cache, self._normals = None, None
 
     def rebuild(self, scans: list[tuple[np.ndarray, np.ndarray]]) -> None:
@@ -132,9 +119,9 @@ class ScanMatcher:
         """Pose of the scan ``local_points (P, 2)`` in ``local_map``, from ``guess``; None if it cannot tell."""
         if len(local_points) < self.min_points or len(local_map) < self.min_points:
             return None
-        t = self._icp.align_points_to_map(_xyz(local_points), local_map.voxel_map, pose_matrix(guess),
+        t = self._icp.align_points_to_map(_xyz(local_points), local_map.voxel_map, se2.to_matrix(guess),
                                           self.max_correspondence, self.kernel)
-        pose = matrix_pose(t)
+        pose = se2.from_matrix(t)
         for _ in range(self.polish_iterations):
             system = self._point_to_line(local_points, weights, local_map, pose)
             if system is None:

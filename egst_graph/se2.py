@@ -101,3 +101,19 @@ def quaternion_to_yaw(q: ArrayLike) -> np.ndarray:
     q = np.asarray(q, float)
     qx, qy, qz, qw = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     return np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+
+
+def to_matrix(pose: ArrayLike) -> np.ndarray:
+    """4x4 homogeneous transform of one planar pose (z = 0): the form kiss-icp and evo use."""
+    x, y, yaw = np.asarray(pose, float)
+    c, s = np.cos(yaw), np.sin(yaw)
+    m = np.eye(4)
+    m[:2, :2] = [[c, -s], [s, c]]
+    m[:2, 3] = x, y
+    return m
+
+
+def from_matrix(m: ArrayLike) -> np.ndarray:
+    """The planar part (x, y, yaw) of a 4x4 homogeneous transform."""
+    m = np.asarray(m, float)
+    return np.array([m[0, 3], m[1, 3], np.arctan2(m[1, 0], m[0, 0])])

@@ -183,18 +183,6 @@ def _xyz(points: np.ndarray) -> np.ndarray:
     return np.column_stack([points, np.zeros(len(points))])
 
 
-def _matrix(pose: np.ndarray) -> np.ndarray:
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    m = np.eye(4)
-    m[:2, :2] = [[c, -s], [s, c]]
-    m[:2, 3] = pose[:2]
-    return m
-
-
-def _planar(m: np.ndarray) -> np.ndarray:
-    return np.array([m[0, 3], m[1, 3], np.arctan2(m[1, 0], m[0, 0])])
-
-
 def _kiss_config(cfg: BaselineConfig):
     # KISSConfig() leaves voxel_size None (it is derived from the data); set everything explicitly.
     kc = load_config(None)
@@ -256,7 +244,7 @@ class ScanToMapOdometry:
                         pose, score = wide, wide_score
                 pose = polish(self.registration, source, self.local_map, pose, cfg)
             self.scores.append(score)
-        self.local_map.update(_xyz(frame), _matrix(pose))
+        self.local_map.update(_xyz(frame), se2.to_matrix(pose))
         self.poses.append(pose)
         return pose
 
@@ -277,8 +265,8 @@ def match_points(points: np.ndarray, reach: float, count: int = 200) -> np.ndarr
 
 def icp(registration, source: np.ndarray, voxel_map, guess: np.ndarray, sigma: float) -> np.ndarray:
     """kiss-icp point-to-point ICP of planar ``source`` points against a voxel map, from ``guess``."""
-    m = registration.align_points_to_map(_xyz(source), voxel_map, _matrix(guess), 3 * sigma, sigma)
-    return _planar(m)
+    m = registration.align_points_to_map(_xyz(source), voxel_map, se2.to_matrix(guess), 3 * sigma, sigma)
+    return se2.from_matrix(m)
 
 
 def polish(registration, source: np.ndarray, voxel_map, pose: np.ndarray, cfg: BaselineConfig) -> np.ndarray:

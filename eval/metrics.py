@@ -72,14 +72,6 @@ def to_evo(stamps: np.ndarray, poses: np.ndarray) -> evo_trajectory.PoseTrajecto
     return evo_trajectory.PoseTrajectory3D(xyz, q[:, [3, 0, 1, 2]], np.asarray(stamps, float))
 
 
-def _se3(pose: np.ndarray) -> np.ndarray:
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    m = np.eye(4)
-    m[:2, :2] = [[c, -s], [s, c]]
-    m[:2, 3] = pose[:2]
-    return m
-
-
 def trajectory_errors(est_stamps: np.ndarray, est_poses: np.ndarray,
                       truth_stamps: np.ndarray, truth_poses: np.ndarray) -> TrajectoryErrors:
     """ATE (after rigid SE(2) alignment) and RPE per 1 m of travel, computed with evo.
@@ -103,7 +95,7 @@ def trajectory_errors(est_stamps: np.ndarray, est_poses: np.ndarray,
     alignment = align_se2(est[:, :2], truth[:, :2])
     traj_ref, traj_est = to_evo(stamps, truth), to_evo(stamps, est)
     aligned_evo = copy.deepcopy(traj_est)  # evo transforms in place
-    aligned_evo.transform(_se3(alignment))
+    aligned_evo.transform(se2.to_matrix(alignment))
     ape = evo_metrics.APE(evo_metrics.PoseRelation.translation_part)
     ape.process_data((copy.deepcopy(traj_ref), aligned_evo))
     err = np.asarray(ape.error, float)

@@ -52,3 +52,11 @@ def test_transform_points():
     pts = np.array([[1.0, 0.0], [0.0, 1.0]])
     out = se2.transform_points(np.array([1.0, 1.0, np.pi / 2]), pts)
     assert np.allclose(out, [[1.0, 2.0], [0.0, 1.0]])
+
+
+def test_matrix_roundtrip_and_action():
+    pose = np.array([1.5, -0.5, 2.0])
+    m = se2.to_matrix(pose)
+    assert np.allclose(se2.from_matrix(m), pose)
+    p = np.array([0.3, 0.7])
+    assert np.allclose((m @ np.array([*p, 0.0, 1.0]))[:2], se2.transform_points(pose, p[None])[0])
