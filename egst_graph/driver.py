@@ -1,6 +1,6 @@
 """pyserial driver for a ring of DYP-A21 sensors: fire, time-stamp, read, and cut cycles into frames.
 
-One cycle fires the ring's groups in order (``sensors.ultrasonic.firing_groups``: sequential,
+One cycle fires the ring's groups in order (``schedule.firing_groups``: sequential,
 or grouped so that sensors whose cones do not overlap fire together). In UART controlled mode
 every sensor has its own port, so a group's triggers go out together and their answers are read
 against one deadline; on a Modbus RS485 bus one request is in flight at a time, so the sensors
@@ -34,7 +34,7 @@ from pydantic import Field, model_validator
 from egst_graph import a21
 from egst_graph.config import RingConfig, UltrasonicConfig, _Section
 from egst_graph.frames import RangeStream, RingGeometry, UltrasonicFrame
-from egst_graph.sensors.ultrasonic import firing_groups
+from egst_graph.schedule import firing_groups
 
 
 def steady_clock() -> Callable[[], float]:

@@ -34,7 +34,8 @@ from pydantic import Field
 from egst_graph import a21
 from egst_graph.config import RobotConfig, UltrasonicConfig, _Section
 from egst_graph.frames import PoseStream
-from egst_graph.sensors.ultrasonic import firing_schedule, simulate_ultrasonic
+from egst_graph.schedule import firing_schedule
+from egst_graph.sensors.ultrasonic import simulate_ultrasonic
 from egst_graph.world import World
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from egst_graph import se2
+from egst_graph import schedule, se2
 from egst_graph.config import LidarConfig, MocapConfig, RingConfig, UltrasonicConfig
 from egst_graph.frames import PoseStream, scan_angles
 from egst_graph.raycast import cast
@@ -110,7 +110,7 @@ def test_wrong_temperature_compensation_scales_range():
     stream = ping(world(wall_at_x(d)), cfg)
     c_true, c_assumed = ultrasonic.speed_of_sound(35.0), ultrasonic.speed_of_sound(5.0)
     assert np.allclose(stream.ranges, d * c_assumed / c_true)
-    fire, _ = ultrasonic.firing_schedule(cfg, 0.0, 10.0)
+    fire, _ = schedule.firing_schedule(cfg, 0.0, 10.0)
     assert np.allclose(stream.stamps, fire + 2 * d / c_true)  # stamps are the true echo arrival
 
 
@@ -122,7 +122,7 @@ def test_readings_of_one_cycle_come_from_different_poses():
     truth = PoseStream(t, np.stack([0.5 * t, 0 * t, 0 * t], axis=1))
     stream = ping(world(wall_at_x(5.0)), cfg, truth, seconds=3.0)
     assert np.all(np.diff(stream.stamps) >= 0)
-    fire, sensor = ultrasonic.firing_schedule(cfg, 0.0, 3.0)
+    fire, sensor = schedule.firing_schedule(cfg, 0.0, 3.0)
     assert np.allclose(np.diff(fire[:12]), 1.0 / (3.0 * 12))  # one slot per sensor, 3 cycles per second
     expected = 5.0 - 0.5 * fire
     order = np.argsort(fire + 2 * expected / ultrasonic.speed_of_sound(20.0), kind="stable")
@@ -134,7 +134,7 @@ def test_readings_of_one_cycle_come_from_different_poses():
 @pytest.mark.parametrize("ring", [RingConfig(), RingConfig(n_sensors=8, fov_deg=40.0), RingConfig(n_sensors=16)])
 def test_grouped_schedule_fires_only_non_overlapping_cones_together(ring):
     cfg = UltrasonicConfig(ring=ring, schedule="grouped")
-    groups = ultrasonic.firing_groups(cfg)
+    groups = schedule.firing_groups(cfg)
     assert sorted(k for g in groups for k in g) == list(range(ring.n_sensors))
     yaw = ring.sensor_yaws()
     for g in groups:
@@ -143,7 +143,7 @@ def test_grouped_schedule_fires_only_non_overlapping_cones_together(ring):
                 if i != j:
                     assert abs(se2.wrap(yaw[i] - yaw[j])) > np.radians(ring.fov_deg)
     assert len(groups) < ring.n_sensors
-    fire, sensor = ultrasonic.firing_schedule(cfg, 0.0, 2.0)
+    fire, sensor = schedule.firing_schedule(cfg, 0.0, 2.0)
     assert len(np.unique(fire)) == 2 * 3 * len(groups)  # 3 cycles per second, one slot per group
     assert len(fire) == 2 * 3 * ring.n_sensors
     if ring.n_sensors == 12:

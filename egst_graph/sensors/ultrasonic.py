@@ -31,6 +31,7 @@ from egst_graph import se2
 from egst_graph.config import UltrasonicConfig
 from egst_graph.frames import PoseStream, RangeStream
 from egst_graph.raycast import Hits
+from egst_graph.schedule import firing_schedule
 from egst_graph.sensors.fan import cast_fans, cast_rays
 from egst_graph.world import MATERIALS, World
 
@@ -50,44 +51,6 @@ _DIFFUSE = np.array([m.diffuse for m in MATERIALS])
 def speed_of_sound(temperature_c: float) -> float:
     """m/s in dry air (linear fit, good to 0.2 % between -20 and 50 C)."""
     return 331.3 + 0.606 * temperature_c
-
-
-def firing_groups(cfg: UltrasonicConfig) -> list[list[int]]:
-    """Sensors that fire in the same slot: one per sensor (sequential), or cones that do not overlap (grouped).
-
-    Grouping is a greedy colouring of the overlap graph in sensor order: two sensors may share a
-    slot when their facings differ by more than the cone angle.
-    """
-    n = cfg.ring.n_sensors
-    if cfg.schedule == "sequential":
-        return [[k] for k in range(n)]
-    yaw = cfg.ring.sensor_yaws()
-    overlap = np.abs(se2.wrap(yaw[:, None] - yaw[None, :])) <= np.radians(cfg.ring.fov_deg)
-    groups: list[list[int]] = []
-    for k in range(n):
-        for g in groups:
-            if not overlap[k, g].any():
-                g.append(k)
-                break
-        else:
-            groups.append([k])
-    return groups
-
-
-def firing_schedule(cfg: UltrasonicConfig, t_start: float, t_end: float) -> tuple[np.ndarray, np.ndarray]:
-    """Fire times ``(M,)`` and sensor indices ``(M,)`` inside ``[t_start, t_end)``, in time order.
-
-    ``cycle_hz`` cycles per second (clock anchored at t = 0); the slots of one cycle are evenly spread.
-    """
-    groups = firing_groups(cfg)
-    period = 1.0 / cfg.cycle_hz
-    slot_time = np.concatenate([np.full(len(g), i * period / len(groups)) for i, g in enumerate(groups)])
-    slot_sensor = np.concatenate([np.asarray(g, int) for g in groups])
-    cycles = np.arange(np.floor(t_start / period) - 1, np.ceil(t_end / period) + 1)
-    times = (cycles[:, None] * period + slot_time[None, :]).reshape(-1)
-    sensor = np.tile(slot_sensor, len(cycles))
-    keep = (times >= t_start) & (times < t_end)
-    return times[keep], sensor[keep]
 
 
 def simulate_ultrasonic(world: World, truth: PoseStream, cfg: UltrasonicConfig, t_start: float, t_end: float,
