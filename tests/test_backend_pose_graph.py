@@ -73,7 +73,8 @@ def test_false_loop_with_cauchy_does_not_wreck():
     assert err.max() < 0.1
 
 
-def test_indeterminant_system_is_recovered():
+def _anchored_pair(precisions: list[float]) -> PoseGraph:
+    """Pose 0 fixed by a prior, pose 1 tied to it by a between factor of the given precisions."""
     import gtsam
 
     g = PoseGraph()
@@ -81,9 +82,13 @@ def test_indeterminant_system_is_recovered():
     g.add_prior(0, np.zeros(3), np.eye(3) * 1e-4)
     g.update()
     g.add_pose(1, np.array([1.0, 0, 0]))
-    # a factor that says nothing about yaw: rank-deficient information
     g.add_factor(gtsam.BetweenFactorPose2(key(0), key(1), gtsam.Pose2(1, 0, 0),
-                                          gtsam.noiseModel.Diagonal.Precisions([100.0, 100.0, 0.0])))
+                                          gtsam.noiseModel.Diagonal.Precisions(precisions)))
+    return g
+
+
+def test_indeterminant_system_is_recovered():
+    g = _anchored_pair([100.0, 100.0, 0.0])  # says nothing about yaw: rank-deficient information
     event = g.update()
     assert event is not None and "indeterminant" in event and "[1]" in event
     assert g.pose(1) == pytest.approx([1.0, 0, 0], abs=1e-6)
@@ -144,18 +149,10 @@ def test_real_g2o_graph():
 
 
 def test_hopeless_system_raises_and_keeps_the_prediction():
-    import gtsam
-
     from backend.pose_graph import IndeterminantSystem
 
-    g = PoseGraph()
-    g.add_pose(0, np.zeros(3))
-    g.add_prior(0, np.zeros(3), np.eye(3) * 1e-4)
-    g.update()
-    g.add_pose(1, np.array([1.0, 0, 0]))
     # numerically hopeless information (1e40 next to 0): even weak priors cannot save it
-    g.add_factor(gtsam.BetweenFactorPose2(key(0), key(1), gtsam.Pose2(1, 0, 0),
-                                          gtsam.noiseModel.Diagonal.Precisions([1e40, 1e-40, 0.0])))
+    g = _anchored_pair([1e40, 1e-40, 0.0])
     with pytest.raises(IndeterminantSystem, match="weak priors"):
         g.update()
     assert g.pose(1) == pytest.approx([1.0, 0, 0])  # the prediction, nothing lost
