@@ -144,7 +144,7 @@ class _Scene:
 
 # --- boundaries of free space on a grid --------------------------------------------------------------
 
-def _grid_walls(occupied: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+def grid_walls(occupied: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     """Merged axis-aligned segments along every occupied/free cell border.
 
     Cell ``(i, j)`` spans ``[xs[j], xs[j+1]] x [ys[i], ys[i+1]]``; everything outside the grid counts as
@@ -175,7 +175,7 @@ def _rect_room(rects: list[tuple[float, float, float, float]], material: str) ->
     free = np.zeros((len(cy), len(cx)), bool)
     for x0, y0, x1, y1 in rects_a:
         free |= ((cy > y0) & (cy < y1))[:, None] & ((cx > x0) & (cx < x1))[None, :]
-    walls = _grid_walls(~free, xs, ys)
+    walls = grid_walls(~free, xs, ys)
 
     def inside(p: np.ndarray) -> np.ndarray:
         x, y = p[:, 0:1], p[:, 1:2]
@@ -341,7 +341,7 @@ def _floorplan(spec: str) -> _Scene:
     occupied = occupied[::-1]  # image row 0 is the top; world y grows upwards
     ny, nx = occupied.shape
     xs, ys = np.linspace(0.0, width, nx + 1), np.linspace(0.0, height, ny + 1)
-    walls = _grid_walls(occupied, xs, ys)
+    walls = grid_walls(occupied, xs, ys)
 
     # The robot lives in one connected free region: the largest enclosed one (inside the building),
     # or the largest of all when everything touches the image border (an open cave).

@@ -22,11 +22,9 @@ from scipy import ndimage
 from backend.occupancy import OccupancyGrid
 from egst_graph import __version__
 from egst_graph.config import SimConfig, _Section
-from egst_graph.frames import SCAN_BEAMS, Recording, RingGeometry, Truth
+from egst_graph.frames import Recording, Truth
 from egst_graph.world import World, material_id
 from eval.carmen import CarmenLog
-
-CHUNK_S = 10.0  # simulated seconds per sensor pass: bounds memory on long logs
 
 
 class RealGeometryConfig(_Section):
@@ -51,7 +49,7 @@ def building_map(log: CarmenLog, resolution: float = 0.05, max_range: float = 12
 
 def world_from_grid(grid: OccupancyGrid, name: str, free_point: np.ndarray, min_blob_cells: int = 3) -> World:
     """Walls (plaster) along the borders of the occupied cells (p >= 0.65); the rest is free."""
-    from egst_graph.worlds import _grid_walls  # the floor-plan rasteriser; one implementation for both
+    from egst_graph.worlds import grid_walls  # the floor-plan rasteriser: one implementation for both
 
     occupied = grid.probabilities() >= 0.65
     labels, n = ndimage.label(occupied)
@@ -63,7 +61,7 @@ def world_from_grid(grid: OccupancyGrid, name: str, free_point: np.ndarray, min_
     h, w = occupied.shape
     xs = grid.origin[0] + np.arange(w + 1) * grid.resolution
     ys = grid.origin[1] + np.arange(h + 1) * grid.resolution
-    walls = _grid_walls(occupied, xs, ys)
+    walls = grid_walls(occupied, xs, ys)
     return World(name, walls, np.full(len(walls), material_id("plaster")), free_point=np.asarray(free_point[:2], float))
 
 
@@ -72,11 +70,7 @@ def carmen_recording(log: CarmenLog, cfg: RealGeometryConfig | None = None,
     """Simulate the project's sensors along the log's real trajectory in its real building."""
     from egst_graph.bag import TRUTH_VERSION
     from egst_graph.robot import trajectory_from_poses
-    from egst_graph.sensors.labels import ideal_scans
-    from egst_graph.sensors.lidar import simulate_lidar
-    from egst_graph.sensors.mocap import simulate_mocap
-    from egst_graph.sensors.ultrasonic import simulate_ultrasonic
-    from egst_graph.simulate import _join_poses, _join_ranges, _join_scans  # simulate()'s own joiners
+    from egst_graph.simulate import simulate_along
 
     cfg = cfg or RealGeometryConfig()
     name = f"carmen:{log.path.rsplit('/', 1)[-1]}"
@@ -90,25 +84,9 @@ def carmen_recording(log: CarmenLog, cfg: RealGeometryConfig | None = None,
     if duration <= 1.0:
         raise ValueError(f"{log.path}: the trajectory lasts only {trajectory.stamps[-1]:.1f} s")
 
-    sim = cfg.sim
-    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(cfg.seed).spawn(3)]
-    ultrasonic, lidar, mocap = [], [], []
-    for a in np.arange(0.0, duration, CHUNK_S):
-        b = min(a + CHUNK_S, duration)
-        ultrasonic.append(simulate_ultrasonic(world, trajectory, sim.ultrasonic, a, b, rngs[0]))
-        lidar.append(simulate_lidar(world, trajectory, sim.lidar, a, b, rngs[1]))
-        mocap.append(simulate_mocap(trajectory, sim.mocap, a, b, rngs[2]))
-        if progress:
-            progress("simulating", b, duration)
-    rec = Recording(RingGeometry.from_config(sim.ultrasonic.ring), _join_ranges(ultrasonic), _join_scans(lidar),
-                    _join_poses(mocap), np.asarray(sim.lidar.mount, float), source=f"real geometry of {log.path}")
-    stamps = np.array([f.stamp for f in rec.frames()])
-    poses = trajectory.at(stamps)
-    scans = np.full((len(stamps), SCAN_BEAMS), np.inf)
-    for lo in range(0, len(stamps), 512):
-        scans[lo:lo + 512] = ideal_scans(world, poses[lo:lo + 512], max_range=rec.ring.max_range)
-        if progress:
-            progress("labelling", min(lo + 512, len(stamps)), len(stamps))
+    rngs = tuple(np.random.default_rng(s) for s in np.random.SeedSequence(cfg.seed).spawn(3))
+    rec, stamps, poses, scans = simulate_along(world, trajectory, cfg.sim, duration, rngs,
+                                               f"real geometry of {log.path}", progress)
     meta = {"world": name, "source_log": log.path, "log_clock": log.clock, "log_time_offset_s": float(t0),
             "seed": cfg.seed, "config": cfg.model_dump(mode="json"), "version": __version__,
             "truth_version": TRUTH_VERSION, "real_geometry": True}
