@@ -36,7 +36,7 @@ from backend.pose_graph import IndeterminantSystem, PoseGraph
 from backend.scan_to_map import LocalMap, ScanMatcher
 from egst_graph import se2
 from egst_graph.config import _Section
-from egst_graph.frames import FrontendStep, RingGeometry, scan_angles
+from egst_graph.frames import FrontendStep, RingGeometry, has_return, polar_points, scan_angles
 from egst_graph.outputs import StageTimer
 
 
@@ -248,8 +248,8 @@ class Mapper:
         """Confident beams as points in ``base_link``, one per voxel, with their confidence."""
         s = self.cfg.scan_to_map
         r, c = np.asarray(fs.scan, float), np.asarray(fs.confidence, float)
-        ok = np.isfinite(r) & (r > 0) & (r <= self.geometry.max_range) & (c >= s.min_confidence)
-        pts = np.stack([r[ok] * np.cos(self.angles[ok]), r[ok] * np.sin(self.angles[ok])], axis=1)
+        ok = has_return(r, self.geometry.max_range) & (c >= s.min_confidence)
+        pts = polar_points(r, self.angles, ok)
         cell = np.floor(pts / s.voxel_size).astype(np.int64)
         _, first = np.unique(cell[:, 0] * 1_000_003 + cell[:, 1], return_index=True)  # one id per voxel
         return pts[first], c[ok][first]

@@ -19,7 +19,6 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from egst_graph import se2
 from egst_graph.outputs import atomic_write_bytes
 
 OCCUPIED_THRESH = 0.65
@@ -237,14 +236,6 @@ class OccupancyGrid:
         path = Path(path)
         atomic_write_bytes(path, buf.getvalue())
         return path
-
-
-def scan_points(pose: np.ndarray, ranges: np.ndarray, angles: np.ndarray, max_range: float = np.inf) -> np.ndarray:
-    """(P, 2) world end points of the finite beams of a scan taken at ``pose``."""
-    ranges = np.asarray(ranges, float)
-    ok = np.isfinite(ranges) & (ranges > 0) & (ranges <= max_range)
-    local = np.stack([ranges[ok] * np.cos(angles[ok]), ranges[ok] * np.sin(angles[ok])], axis=1)
-    return se2.transform_points(pose, local)
 
 
 def read_pgm(path: str | Path) -> np.ndarray:

@@ -27,6 +27,20 @@ def scan_angles(n_beams: int = SCAN_BEAMS) -> np.ndarray:
     return -np.pi + np.arange(n_beams) * (2.0 * np.pi / n_beams)
 
 
+def has_return(ranges: np.ndarray, max_range: float = np.inf) -> np.ndarray:
+    """Beams that saw something: finite, positive and within ``max_range``."""
+    ranges = np.asarray(ranges, float)
+    return np.isfinite(ranges) & (ranges > 0) & (ranges <= max_range)
+
+
+def polar_points(ranges: np.ndarray, angles: np.ndarray, keep: np.ndarray | None = None) -> np.ndarray:
+    """``(P, 2)`` end points of the beams in ``keep`` (default: those with a return), in the scan's frame."""
+    ranges, angles = np.asarray(ranges, float), np.asarray(angles, float)
+    keep = has_return(ranges) if keep is None else keep
+    r, a = ranges[keep], angles[keep]
+    return np.column_stack([r * np.cos(a), r * np.sin(a)])
+
+
 @dataclass(frozen=True)
 class RingGeometry:
     """Where the sensors are and what they can see; what a learned model is tied to."""

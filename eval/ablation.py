@@ -28,7 +28,8 @@ from pydantic import Field, model_validator
 
 from egst_graph import se2
 from egst_graph.config import SimConfig, _Section, build, load_yaml
-from egst_graph.frames import FrontendStep, PoseStream, Recording, Truth, UltrasonicFrame, scan_angles
+from egst_graph.frames import (FrontendStep, PoseStream, Recording, Truth, UltrasonicFrame, has_return, polar_points,
+                               scan_angles)
 from eval.ablation_table import Row, csv_text, markdown
 from eval.lidar_baseline import BaselineConfig
 
@@ -195,10 +196,10 @@ class KissIcpOdometry:
     def step(self, frame: UltrasonicFrame) -> FrontendStep:
         s = self.frontend.step(frame)
         r = np.asarray(s.scan, float)
-        ok = np.isfinite(r) & (r > 0) & (r <= self.geometry.max_range)
+        ok = has_return(r, self.geometry.max_range)
         before = self.odom.last_pose.copy()
         if ok.sum() >= 5:
-            points = np.column_stack([r[ok] * np.cos(self.angles[ok]), r[ok] * np.sin(self.angles[ok]), np.zeros(ok.sum())])
+            points = np.column_stack([polar_points(r, self.angles, ok), np.zeros(ok.sum())])
             self.odom.register_frame(points, np.zeros(len(points)))
         else:  # too few points to register: kiss-icp's own constant-velocity prediction
             self.odom.last_pose = self.odom.last_pose @ self.odom.last_delta

@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
 from egst_graph import se2
-from egst_graph.frames import scan_angles
+from egst_graph.frames import has_return, polar_points, scan_angles
 from egst_graph.raycast import cast
 
 ARRAY_RANGE = 5.0  # m: the ultrasonic array's range, which bounds every "observable" metric
@@ -259,11 +259,8 @@ def map_f1(grid: MapGrid, segments: np.ndarray, truth_poses: np.ndarray,
 
 def scan_points(ranges: np.ndarray, max_range: float = ARRAY_RANGE, angles: np.ndarray | None = None) -> np.ndarray:
     """Points ``(P, 2)`` in ``base_link`` of the beams with a return within ``max_range``."""
-    ranges = np.asarray(ranges, float)
-    angles = scan_angles(len(ranges)) if angles is None else np.asarray(angles, float)
-    keep = np.isfinite(ranges) & (ranges > 0) & (ranges <= max_range)
-    r, a = ranges[keep], angles[keep]
-    return np.column_stack([r * np.cos(a), r * np.sin(a)])
+    angles = scan_angles(len(ranges)) if angles is None else angles
+    return polar_points(ranges, angles, has_return(ranges, max_range))
 
 
 def chamfer_mhd(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:

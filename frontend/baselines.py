@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from egst_graph import se2
-from egst_graph.frames import SCAN_BEAMS, RingGeometry, scan_angles
+from egst_graph.frames import SCAN_BEAMS, RingGeometry, has_return, polar_points, scan_angles
 from frontend.window import ECHO
 
 
@@ -107,8 +107,8 @@ def kiss_icp_motions(scans: np.ndarray, voxel_size: float = 0.1, max_range: floa
     angles = scan_angles(scans.shape[1])
     poses = np.zeros((len(scans), 3))
     for f, r in enumerate(scans):
-        keep = np.isfinite(r) & (r > 0) & (r <= max_range)
-        pts = np.column_stack([r[keep] * np.cos(angles[keep]), r[keep] * np.sin(angles[keep]), np.zeros(keep.sum())])
+        keep = has_return(r, max_range)
+        pts = np.column_stack([polar_points(r, angles, keep), np.zeros(keep.sum())])
         if len(pts) >= 5:
             odom.register_frame(pts, np.zeros(len(pts)))
         else:

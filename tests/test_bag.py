@@ -315,7 +315,7 @@ def test_truncated_bag(tmp_path: Path, storage: str) -> None:
     write_bag(tmp_path / "rec", rec, storage=storage)
     (data,) = [p for p in (tmp_path / "rec").iterdir() if p.suffix in (".mcap", ".db3")]
     data.write_bytes(data.read_bytes()[: data.stat().st_size // 2])
-    with pytest.raises(BagError, match=rf"rec: .*truncated or corrupt"):
+    with pytest.raises(BagError, match=r"rec: .*truncated or corrupt"):
         read_bag(tmp_path / "rec")
 
 
