@@ -117,3 +117,23 @@ def from_matrix(m: ArrayLike) -> np.ndarray:
     """The planar part (x, y, yaw) of a 4x4 homogeneous transform."""
     m = np.asarray(m, float)
     return np.array([m[0, 3], m[1, 3], np.arctan2(m[1, 0], m[0, 0])])
+
+
+def log(pose: ArrayLike) -> np.ndarray:
+    """GTSAM's ``Pose2.Logmap``: tangent (x, y, yaw) of poses ``(..., 3)``."""
+    pose = np.asarray(pose, float)
+    x, y, th = pose[..., 0], pose[..., 1], pose[..., 2]
+    half = 0.5 * th
+    small = np.abs(th) < 1e-8
+    # V^-1 = [[a, b], [-b, a]] with a = (th/2) cot(th/2), b = th/2
+    a = np.where(small, 1.0 - th ** 2 / 12.0, half * np.cos(half) / np.where(small, 1.0, np.sin(half)))
+    return np.stack([a * x + half * y, -half * x + a * y, th], axis=-1)
+
+
+def nees(pred: ArrayLike, cov: ArrayLike, truth: ArrayLike) -> np.ndarray:
+    """Per-sample NEES ``e^T C^-1 e`` with ``e = Logmap(pred^-1 * truth)`` (GTSAM's between error).
+
+    ``pred``/``truth`` are ``(F, 3)`` relative poses, ``cov`` their ``(F, 3, 3)`` covariances.
+    """
+    e = log(between(pred, truth))
+    return np.einsum("ni,ni->n", e, np.linalg.solve(np.asarray(cov, float), e[..., None])[..., 0])

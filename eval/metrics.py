@@ -287,17 +287,6 @@ def scan_errors(pred: np.ndarray, truth: np.ndarray, max_range: float = ARRAY_RA
 # Covariance consistency
 
 
-def se2_log(pose: np.ndarray) -> np.ndarray:
-    """GTSAM's ``Pose2.Logmap``: tangent (x, y, yaw) of poses ``(..., 3)``."""
-    pose = np.asarray(pose, float)
-    x, y, th = pose[..., 0], pose[..., 1], pose[..., 2]
-    half = 0.5 * th
-    small = np.abs(th) < 1e-8
-    # V^-1 = [[a, b], [-b, a]] with a = (th/2) cot(th/2), b = th/2
-    a = np.where(small, 1.0 - th ** 2 / 12.0, half * np.cos(half) / np.where(small, 1.0, np.sin(half)))
-    return np.stack([a * x + half * y, -half * x + a * y, th], axis=-1)
-
-
 @dataclass(frozen=True)
 class Consistency:
     nees_mean: float  # ideal 3 (dimension of SE(2))
@@ -308,15 +297,9 @@ class Consistency:
         return dict(self.__dict__)
 
 
-def nees(pred: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """Per-sample NEES ``e^T C^-1 e`` with ``e = Logmap(pred^-1 * truth)`` (GTSAM's between error)."""
-    e = se2_log(se2.between(pred, truth))
-    return np.einsum("ni,ni->n", e, np.linalg.solve(np.asarray(cov, float), e[..., None])[..., 0])
-
-
 def consistency(pred: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> Consistency:
     """Average NEES of relative-pose predictions ``(F, 3)`` with covariances ``(F, 3, 3)``."""
-    values = nees(pred, cov, truth)
+    values = se2.nees(pred, cov, truth)
     values = values[np.isfinite(values)]
     if len(values) == 0:
         return Consistency(float("nan"), float("nan"), 0)

@@ -4,28 +4,21 @@ worlds is 3 (the dimension of SE(2)), measured closed loop, as the front end wil
 from __future__ import annotations
 
 import numpy as np
-import torch
 from scipy.stats import chi2
 
+from egst_graph import se2
 from frontend.data import FrameData
 from frontend.inference import rollout
-from frontend.losses import pose_error
 from frontend.model import FrontendNet
 
 CHI2_95 = float(chi2.ppf(0.95, 3))
-
-
-def nees(pred: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """Per-frame ``e^T C^-1 e`` with GTSAM's between error ``e = Logmap(pred^-1 truth)``."""
-    e = pose_error(torch.as_tensor(pred, dtype=torch.float64), torch.as_tensor(truth, dtype=torch.float64)).numpy()
-    return np.einsum("ni,ni->n", e, np.linalg.solve(cov, e[..., None])[..., 0])
 
 
 def calibrate(net: FrontendNet, data: FrameData) -> dict[str, float]:
     """Fit the temperature on ``data`` (validation recordings); also report what it gave there."""
     out = rollout(net, data)
     valid = data.index > 0
-    raw = nees(out.rel_pose[valid], out.rel_cov[valid], data.motion_true[valid])
+    raw = se2.nees(out.rel_pose[valid], out.rel_cov[valid], data.motion_true[valid])
     temperature = float(np.mean(raw) / 3.0)
     calibrated = raw / temperature
     err = out.rel_pose[valid] - data.motion_true[valid]

@@ -67,7 +67,7 @@ def scan_loss(out: ScanOutput, target: torch.Tensor, angles: torch.Tensor, max_r
 
 def pose_error(mean: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """GTSAM's between error ``Logmap(mean^-1 * target)`` in tangent order (x, y, yaw): the same
-    error the NEES of SPEC section 4 (``eval.metrics.nees``) is computed from."""
+    error the NEES of SPEC section 4 (``egst_graph.se2.nees``) is computed from."""
     d = se2_compose(se2_inverse(mean), target)
     x, y = d[..., 0], d[..., 1]
     th = torch.remainder(d[..., 2] + torch.pi, 2 * torch.pi) - torch.pi

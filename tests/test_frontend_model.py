@@ -68,12 +68,10 @@ def test_encoding_keeps_every_state_explicit():
 
 
 def test_pose_error_is_gtsams_between_logmap():
-    from eval.metrics import se2_log
-
     rng = np.random.default_rng(0)
     a, b = rng.normal(0, 0.3, (50, 3)), rng.normal(0, 0.3, (50, 3))
     mine = pose_error(torch.tensor(a), torch.tensor(b)).numpy()
-    assert np.allclose(mine, se2_log(se2.between(a, b)), atol=1e-9)
+    assert np.allclose(mine, se2.log(se2.between(a, b)), atol=1e-9)
 
 
 def test_gaussian_nll_matches_the_multivariate_normal():

@@ -165,14 +165,6 @@ def test_scan_errors_leave_out_beams_beyond_range():
     assert m[0] == pytest.approx(0.1, abs=0.01)
 
 
-def test_se2_log_matches_gtsam():
-    gtsam = pytest.importorskip("gtsam")
-    rng = np.random.default_rng(1)
-    for p in rng.normal(0, [1.0, 1.0, 1.5], (20, 3)):
-        p[2] = se2.wrap(p[2])
-        np.testing.assert_allclose(metrics.se2_log(p), gtsam.Pose2.Logmap(gtsam.Pose2(*p)), atol=1e-9)
-
-
 def test_nees_of_samples_from_the_stated_covariance_is_about_three():
     rng = np.random.default_rng(2)
     n = 4000

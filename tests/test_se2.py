@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from egst_graph import se2
 
@@ -60,3 +61,11 @@ def test_matrix_roundtrip_and_action():
     assert np.allclose(se2.from_matrix(m), pose)
     p = np.array([0.3, 0.7])
     assert np.allclose((m @ np.array([*p, 0.0, 1.0]))[:2], se2.transform_points(pose, p[None])[0])
+
+
+def test_se2_log_matches_gtsam():
+    gtsam = pytest.importorskip("gtsam")
+    rng = np.random.default_rng(1)
+    for p in rng.normal(0, [1.0, 1.0, 1.5], (20, 3)):
+        p[2] = se2.wrap(p[2])
+        np.testing.assert_allclose(se2.log(p), gtsam.Pose2.Logmap(gtsam.Pose2(*p)), atol=1e-9)
