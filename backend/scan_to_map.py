@@ -31,7 +31,8 @@ class Match:
     rms: float  # m, weighted point-to-line residual
 
 
-def _xyz(points: np.ndarray) -> np.ndarray:
+def planar_xyz(points: np.ndarray) -> np.ndarray:
+    """``(P, 2)`` planar points as the ``(P, 3)`` float64 array (z = 0) kiss-icp takes."""
     return np.ascontiguousarray(np.c_[points, np.zeros(len(points))], dtype=np.float64)
 
 
@@ -58,7 +59,7 @@ class LocalMap:
     def add(self, pose: np.ndarray, local_points: np.ndarray) -> None:
         """Add points seen from ``pose`` and forget those farther than ``radius`` from it."""
         if len(local_points):
-            self._map.update(_xyz(local_points), se2.to_matrix(pose))
+            self._map.update(planar_xyz(local_points), se2.to_matrix(pose))
             self._cache, self._normals = None, None
 
     def rebuild(self, scans: list[tuple[np.ndarray, np.ndarray]]) -> None:
@@ -119,7 +120,7 @@ class ScanMatcher:
         """Pose of the scan ``local_points (P, 2)`` in ``local_map``, from ``guess``; None if it cannot tell."""
         if len(local_points) < self.min_points or len(local_map) < self.min_points:
             return None
-        t = self._icp.align_points_to_map(_xyz(local_points), local_map.voxel_map, se2.to_matrix(guess),
+        t = self._icp.align_points_to_map(planar_xyz(local_points), local_map.voxel_map, se2.to_matrix(guess),
                                           self.max_correspondence, self.kernel)
         pose = se2.from_matrix(t)
         for _ in range(self.polish_iterations):

@@ -26,6 +26,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
+from backend.scan_to_map import planar_xyz
 from egst_graph import se2
 from egst_graph.config import SimConfig, _Section, build, load_yaml
 from egst_graph.frames import (FrontendStep, PoseStream, Recording, Truth, UltrasonicFrame, has_return, polar_points,
@@ -199,7 +200,7 @@ class KissIcpOdometry:
         ok = has_return(r, self.geometry.max_range)
         before = self.odom.last_pose.copy()
         if ok.sum() >= 5:
-            points = np.column_stack([polar_points(r, self.angles, ok), np.zeros(ok.sum())])
+            points = planar_xyz(polar_points(r, self.angles, ok))
             self.odom.register_frame(points, np.zeros(len(points)))
         else:  # too few points to register: kiss-icp's own constant-velocity prediction
             self.odom.last_pose = self.odom.last_pose @ self.odom.last_delta

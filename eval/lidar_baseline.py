@@ -38,6 +38,7 @@ from scipy.spatial import cKDTree
 
 from backend.occupancy import OccupancyGrid
 from backend.pose_graph import PoseGraph
+from backend.scan_to_map import planar_xyz
 from egst_graph import se2
 from egst_graph.config import _Section
 
@@ -179,10 +180,6 @@ class Matcher:
 # kiss-icp pieces on planar points
 
 
-def _xyz(points: np.ndarray) -> np.ndarray:
-    return np.column_stack([points, np.zeros(len(points))])
-
-
 def _kiss_config(cfg: BaselineConfig):
     # KISSConfig() leaves voxel_size None (it is derived from the data); set everything explicitly.
     kc = load_config(None)
@@ -196,7 +193,7 @@ def downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     """kiss-icp's voxel filter on planar points."""
     if len(points) == 0:
         return points
-    return voxel_down_sample(_xyz(points), voxel)[:, :2]
+    return voxel_down_sample(planar_xyz(points), voxel)[:, :2]
 
 
 class ScanToMapOdometry:
@@ -244,7 +241,7 @@ class ScanToMapOdometry:
                         pose, score = wide, wide_score
                 pose = polish(self.registration, source, self.local_map, pose, cfg)
             self.scores.append(score)
-        self.local_map.update(_xyz(frame), se2.to_matrix(pose))
+        self.local_map.update(planar_xyz(frame), se2.to_matrix(pose))
         self.poses.append(pose)
         return pose
 
@@ -265,7 +262,7 @@ def match_points(points: np.ndarray, reach: float, count: int = 200) -> np.ndarr
 
 def icp(registration, source: np.ndarray, voxel_map, guess: np.ndarray, sigma: float) -> np.ndarray:
     """kiss-icp point-to-point ICP of planar ``source`` points against a voxel map, from ``guess``."""
-    m = registration.align_points_to_map(_xyz(source), voxel_map, se2.to_matrix(guess), 3 * sigma, sigma)
+    m = registration.align_points_to_map(planar_xyz(source), voxel_map, se2.to_matrix(guess), 3 * sigma, sigma)
     return se2.from_matrix(m)
 
 
@@ -315,7 +312,7 @@ class Submap:
     def voxels(self, cfg: BaselineConfig):
         if self._voxels is None:
             self._voxels = get_voxel_hash_map(_kiss_config(cfg))
-            self._voxels.add_points(_xyz(self.points))
+            self._voxels.add_points(planar_xyz(self.points))
         return self._voxels
 
 
