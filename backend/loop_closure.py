@@ -48,7 +48,9 @@ def polar_descriptor(points: np.ndarray, rings: int, sectors: int, max_range: fl
 
 def descriptor_distance(a: np.ndarray, b: np.ndarray) -> tuple[float, int]:
     """Smallest mean column cosine distance over sector shifts of ``b``, and that shift."""
-    shifts = np.stack([np.roll(b, s, axis=1) for s in range(b.shape[1])])  # (S, R, S)
+    sectors = b.shape[1]
+    roll = (np.arange(sectors)[None, :] - np.arange(sectors)[:, None]) % sectors  # [s, j]: np.roll by s
+    shifts = b[:, roll].transpose(1, 0, 2)  # (S, R, S): every sector shift of b at once
     dot = np.einsum("rs,krs->ks", a, shifts)
     norm = np.linalg.norm(a, axis=0)[None] * np.linalg.norm(shifts, axis=1)
     both = norm > 0
@@ -64,14 +66,15 @@ class LoopCloser:
     """Keeps keyframe descriptors and submaps; proposes verified loops for a new keyframe."""
 
     def __init__(self, matcher: ScanMatcher, rings: int = 10, sectors: int = 60, max_range: float = 5.0,
-                 min_separation: int = 60, search_radius: float | None = 4.0, candidates: int = 3,
+                 min_separation: int = 60, search_radius: float | None = 4.0, candidates: int = 3, verify: int = 1,
                  max_descriptor_distance: float = 0.4, min_inlier_fraction: float = 0.7,
                  max_rms: float = 0.08, min_coverage: float = 0.85, voxel_size: float = 0.1) -> None:
         self.matcher = matcher
         self.rings, self.sectors, self.max_range = rings, sectors, max_range
         self.min_separation = min_separation  # frames: recent keyframes are neighbours, not loops
         self.search_radius = search_radius  # m around the current estimate; None: anywhere
-        self.candidates = candidates
+        self.candidates = candidates  # nearest by ring occupancy, scored by the full descriptor ...
+        self.verify = verify  # ... of which this many best are registered: the costly step, bounded per keyframe
         self.max_descriptor_distance = max_descriptor_distance
         self.min_inlier_fraction = min_inlier_fraction
         self.max_rms = max_rms
@@ -86,9 +89,9 @@ class LoopCloser:
     def __len__(self) -> int:
         return len(self._index)
 
-    def _thin(self, points: np.ndarray) -> np.ndarray:
+    def _thin(self, points: np.ndarray, voxel: float | None = None) -> np.ndarray:
         """One point per voxel: the fractions below then measure wall length, not beam density."""
-        cell = np.floor(points / self.voxel_size).astype(np.int64)
+        cell = np.floor(points / (voxel or self.voxel_size)).astype(np.int64)
         _, first = np.unique(cell[:, 0] * 1_000_003 + cell[:, 1], return_index=True)
         return points[np.sort(first)]
 
@@ -124,11 +127,12 @@ class LoopCloser:
             return None
         desc = polar_descriptor(submap, self.rings, self.sectors, self.max_range)
         ring_gap = np.abs(np.asarray(self._keys)[old] - desc.mean(1)).sum(1)
+        scored = sorted((*descriptor_distance(desc, self._descriptors[n]), n)
+                        for n in old[np.argsort(ring_gap)[: self.candidates]])
         best: Loop | None = None
-        for n in old[np.argsort(ring_gap)[: self.candidates]]:
-            dist, shift = descriptor_distance(desc, self._descriptors[n])
+        for dist, shift, n in scored[: self.verify]:
             if dist > self.max_descriptor_distance:
-                continue
+                break
             loop = self._verify(n, index, submap, poses, dist, shift)
             if loop is not None and (best is None or loop.match.rms < best.match.rms):
                 best = loop
@@ -143,9 +147,10 @@ class LoopCloser:
         from_estimate = se2.between(poses[i], poses[index])
         # roll(b, s) matches a: b's sector k sits at a's sector k + s, so a is rotated by -s sectors from b
         yaw = -shift * 2 * np.pi / self.sectors
-        weights = np.ones(len(submap))
+        source = self._thin(submap, 2 * self.voxel_size)  # a quarter of the points: the costly ICP is 4x cheaper
+        weights = np.ones(len(source))
         for guess in (from_estimate, np.array([from_estimate[0], from_estimate[1], se2.wrap(yaw)])):
-            m = self.matcher.register(submap, weights, target, guess)
+            m = self.matcher.register(source, weights, target, guess)
             if (m is not None and m.inlier_fraction >= self.min_inlier_fraction and m.rms <= self.max_rms
                     and self._coverage(m.pose, submap, self._submaps[n]) >= self.min_coverage):
                 return Loop(i, index, m.pose, m.cov, dist, m)

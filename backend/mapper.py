@@ -66,7 +66,9 @@ class ScanToMapConfig(_Section):
 
 
 class EchoConfig(_Section):
-    enabled: bool = True
+    # Off by default: on held-out runs it brought no accuracy (oracle front end 0.059 m with and
+    # without, learned 1.246 vs 1.248 m) for the largest share of the per-frame cost (7.8 ms).
+    enabled: bool = False
     incidence_deg: float = Field(30.0, gt=0.0, le=90.0, description="surfaces answering within this of normal")
     sigma: float = Field(0.05, gt=0.0, le=2.0, description="m: reading noise plus map error")
     huber: float = Field(2.0, gt=0.0, le=100.0, description="Huber threshold, sigmas")
@@ -81,6 +83,8 @@ class LoopConfig(_Section):
     every: int = Field(3, ge=1, le=1000, description="a keyframe every this many frames")
     min_separation: int = Field(90, ge=1, description="frames between a keyframe and its loop candidates")
     search_radius: float | None = Field(4.0, gt=0.0, description="m around the estimate; null = anywhere")
+    candidates: int = Field(3, ge=1, le=100, description="keyframes nearest in ring occupancy, scored by the descriptor")
+    verify: int = Field(1, ge=1, le=100, description="best-scored candidates verified by registration per keyframe")
     max_descriptor_distance: float = Field(0.4, gt=0.0, le=1.0)
     min_inlier_fraction: float = Field(0.7, gt=0.0, le=1.0)
     max_rms: float = Field(0.08, gt=0.0, le=1.0, description="m")
@@ -173,7 +177,8 @@ class Mapper:
                               iterations=c.echo.iterations, min_readings=c.echo.min_readings)
         lp = c.loops
         self.loops = LoopCloser(self.matcher, max_range=geometry.max_range, min_separation=lp.min_separation,
-                                search_radius=lp.search_radius, max_descriptor_distance=lp.max_descriptor_distance,
+                                search_radius=lp.search_radius, candidates=lp.candidates,
+                                verify=lp.verify, max_descriptor_distance=lp.max_descriptor_distance,
                                 min_inlier_fraction=lp.min_inlier_fraction, max_rms=lp.max_rms,
                                 min_coverage=lp.min_coverage)
         self.grid = OccupancyGrid(c.grid.resolution)

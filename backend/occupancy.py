@@ -13,11 +13,13 @@ to "free" by one scan. A beam's confidence scales its update.
 from __future__ import annotations
 
 import io
+import math
 from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
 import yaml
+from numba import njit
 
 from egst_graph.outputs import atomic_write_bytes
 
@@ -115,35 +117,16 @@ class OccupancyGrid:
                           np.maximum(pose[:2], ends.max(0)) + self.resolution)
         o = (np.asarray(pose[:2], float) - self.origin) / self.resolution  # (col, row) coordinates
         ends = o + d * length[:, None]
-
-        # Free space: samples every half cell, up to half a cell before the end point.
-        s = np.arange(int(np.ceil(2 * length.max()))) * 0.5
-        short = np.where(hit, max(0.5, free_margin / self.resolution), 0.5)
-        keep = s[None, :] < (length[:, None] - short[:, None])
-        free_c = np.floor(o[0] + d[:, 0:1] * s).astype(np.int64)[keep]
-        free_r = np.floor(o[1] + d[:, 1:2] * s).astype(np.int64)[keep]
-        free_w = np.broadcast_to(w[:, None], keep.shape)[keep]
-        hit_c, hit_r = np.floor(ends[hit]).astype(np.int64).T
-        self._apply(free_r, free_c, free_w, hit_r, hit_c, w[hit])
-
-    def _apply(self, free_r: np.ndarray, free_c: np.ndarray, free_w: np.ndarray,
-               hit_r: np.ndarray, hit_c: np.ndarray, hit_w: np.ndarray) -> None:
-        """Strongest update per cell, in a window around this scan; occupied wins over free."""
-        h, w = self.shape
-        rows, cols = np.concatenate([free_r, hit_r]), np.concatenate([free_c, hit_c])
-        r0, c0 = max(rows.min(), 0), max(cols.min(), 0)
-        r1, c1 = min(rows.max() + 1, h), min(cols.max() + 1, w)
+        h, w_cells = self.shape
+        lo = np.floor(np.minimum(o, ends.min(0))).astype(np.int64)  # (col, row) box of this scan
+        hi = np.floor(np.maximum(o, ends.max(0))).astype(np.int64) + 1
+        c0, r0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
+        c1, r1 = min(int(hi[0]), w_cells), min(int(hi[1]), h)
         if r0 >= r1 or c0 >= c1:
             return
-        win = (r1 - r0, c1 - c0)
-        best = []
-        for r, c, wt in ((free_r, free_c, free_w), (hit_r, hit_c, hit_w)):
-            ok = (r >= r0) & (r < r1) & (c >= c0) & (c < c1)  # only bites with fixed bounds
-            buf = np.zeros(win[0] * win[1])
-            np.maximum.at(buf, (r[ok] - r0) * win[1] + (c[ok] - c0), wt[ok])
-            best.append(buf)
-        best_free, best_hit = best
-        update = np.where(best_hit > 0, self.l_occ * best_hit, self.l_free * best_free).reshape(win)
+        short = np.where(hit, max(0.5, free_margin / self.resolution), 0.5)
+        best_free, best_hit = _strongest_updates(o, d, length, short, w, hit, r0, c0, r1 - r0, c1 - c0)
+        update = np.where(best_hit > 0, self.l_occ * best_hit, self.l_free * best_free)
         view = self.logodds[r0:r1, c0:c1]
         np.clip(view + update, self.l_min, self.l_max, out=view)
 
@@ -262,3 +245,30 @@ def read_pgm(path: str | Path) -> np.ndarray:
     pixels = np.frombuffer(data, np.uint8, count=w * h, offset=pos + 1)
     return pixels.reshape(h, w)
 
+
+@njit(cache=True, nogil=True)
+def _strongest_updates(o, d, length, short, w, hit, r0, c0, nr, nc):  # pragma: no cover - compiled
+    """Per cell of the (nr, nc) window at (r0, c0): the strongest free and hit weight of the beams.
+
+    Beam b runs from ``o`` (col, row) along ``d[b]`` for ``length[b]`` cells; it clears the cells
+    it samples every half cell up to ``short[b]`` cells before its end, and marks its end cell
+    occupied if ``hit[b]``.
+    """
+    best_free = np.zeros((nr, nc))
+    best_hit = np.zeros((nr, nc))
+    for b in range(len(length)):
+        limit = length[b] - short[b]
+        for i in range(int(math.ceil(2.0 * length[b]))):
+            s = 0.5 * i
+            if s >= limit:
+                break
+            c = int(math.floor(o[0] + d[b, 0] * s)) - c0
+            r = int(math.floor(o[1] + d[b, 1] * s)) - r0
+            if 0 <= r < nr and 0 <= c < nc and w[b] > best_free[r, c]:
+                best_free[r, c] = w[b]
+        if hit[b]:
+            c = int(math.floor(o[0] + d[b, 0] * length[b])) - c0
+            r = int(math.floor(o[1] + d[b, 1] * length[b])) - r0
+            if 0 <= r < nr and 0 <= c < nc and w[b] > best_hit[r, c]:
+                best_hit[r, c] = w[b]
+    return best_free, best_hit

@@ -24,7 +24,7 @@ rows:                           # method: the conditions it runs in (table order
   full: [clean, foam, glass, smoke]
   fixed-cov: [clean]
   no-scan-to-map: [clean]
-  no-echo: [clean]
+  echo: [clean]
   no-loops: [clean]
 
 lidar:                          # eval.lidar_baseline.BaselineConfig; defaults unless set here

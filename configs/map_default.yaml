@@ -1,6 +1,6 @@
 # Back-end configuration of `egst map` / `egst live` (backend.mapper.MapperConfig).
 # Every ingredient can be switched for the ablation; the CLI flags --backend, --no-scan-to-map,
-# --no-echo, --no-loops and --fixed-cov override the matching keys here.
+# --echo/--no-echo, --no-loops and --fixed-cov override the matching keys here.
 
 backend: graph            # none = the paper's plain composition of relative poses; graph = GTSAM pose graph
 final_batch: true         # offline: batch Levenberg-Marquardt over the whole graph at the end
@@ -28,7 +28,7 @@ scan_to_map:              # the generated scan registered on the local voxel map
   warmup_frames: 3
 
 echo:                     # the 12 raw readings fitted to the map through the cone model
-  enabled: true
+  enabled: false          # no measured gain over scan-to-map (README, back-end ablation), 7.8 ms per frame
   incidence_deg: 30.0     # a surface answers when its normal is within this of the ray
   sigma: 0.05             # m: reading noise plus map error
   huber: 2.0              # sigmas

@@ -260,7 +260,7 @@ def map_command(
     backend: str = typer.Option(None, "--backend", help="none (the paper's plain composition) or graph"),
     model: str = typer.Option(None, "--model", help="front-end model file (default: the shipped one)"),
     no_scan_to_map: bool = typer.Option(False, "--no-scan-to-map", help="no scan-to-map factors"),
-    no_echo: bool = typer.Option(False, "--no-echo", help="no raw-echo factors"),
+    echo: bool = typer.Option(None, "--echo/--no-echo", help="raw-echo factors (default: as the config, off)"),
     no_loops: bool = typer.Option(False, "--no-loops", help="no loop closure"),
     fixed_cov: bool = typer.Option(False, "--fixed-cov", help="fixed odometry covariance instead of the learned one"),
 ) -> None:
@@ -273,7 +273,8 @@ def map_command(
 
     torch.set_num_threads(1)  # SPEC: compute time per frame on one CPU core
     try:
-        cfg = mapper_config(config, backend, not no_scan_to_map, not no_echo, not no_loops, fixed_cov)
+        cfg = mapper_config(config, backend, False if no_scan_to_map else None, echo,
+                            False if no_loops else None, fixed_cov)
         recording, truth = read_bag(rec)
         front = FrontEnd.load(model)
         front.check_geometry(recording.ring, rec)

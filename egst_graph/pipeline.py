@@ -200,10 +200,11 @@ class MappingRun:
         }
 
 
-def mapper_config(path: str | Path | None = None, backend: str | None = None, scan_to_map: bool = True,
-                  echo: bool = True, loops: bool = True, fixed_cov: bool = False):
+def mapper_config(path: str | Path | None = None, backend: str | None = None, scan_to_map: bool | None = None,
+                  echo: bool | None = None, loops: bool | None = None, fixed_cov: bool = False):
     """The back-end config from a YAML file (default: the built-in defaults) with the CLI's
-    switches applied on top; a bad key or value is a ``ConfigError`` naming it."""
+    switches applied on top (``None``: as the file says); a bad key or value is a ``ConfigError``
+    naming it."""
     from backend.mapper import MapperConfig
     from egst_graph.config import ConfigError, build, load_yaml
 
@@ -215,8 +216,8 @@ def mapper_config(path: str | Path | None = None, backend: str | None = None, sc
     if backend is not None:
         data["backend"] = backend
     for section, on in (("scan_to_map", scan_to_map), ("echo", echo), ("loops", loops)):
-        if not on:
-            data.setdefault(section, {})["enabled"] = False
+        if on is not None:
+            data.setdefault(section, {})["enabled"] = on
     if fixed_cov:
         data.setdefault("odometry", {})["covariance"] = "fixed"
     return build(MapperConfig, data, source)

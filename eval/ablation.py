@@ -36,7 +36,7 @@ from eval.lidar_baseline import BaselineConfig
 
 Condition = Literal["clean", "smoke", "glass", "foam", "metal"]
 MethodName = Literal["truth", "ideal-scans", "lidar", "sonar-cone", "paper", "kiss-icp", "full", "fixed-cov",
-                     "no-scan-to-map", "no-echo", "no-loops"]
+                     "no-scan-to-map", "echo", "no-loops"]
 
 
 class AblationError(ValueError):
@@ -83,7 +83,7 @@ DEFAULT_ROWS: dict[str, tuple[str, ...]] = {
     "truth": ("clean",), "ideal-scans": ("clean",), "lidar": ("clean", "foam", "glass", "smoke"),
     "sonar-cone": ("clean", "foam", "glass", "smoke"), "paper": ("clean",), "kiss-icp": ("clean",),
     "full": ("clean", "foam", "glass", "smoke"), "fixed-cov": ("clean",), "no-scan-to-map": ("clean",),
-    "no-echo": ("clean",), "no-loops": ("clean",)}
+    "echo": ("clean",), "no-loops": ("clean",)}
 
 
 class AblationConfig(_Section):
@@ -357,14 +357,14 @@ METHODS: dict[str, Method] = {
                     _pipeline(backend="none"), True),
     "kiss-icp": Method("kiss-icp on generated scans", "classical odometry: kiss-icp registering each generated "
                        "scan on its local map, composed; map as the paper row", run_kiss_icp, True),
-    "full": Method("full system", "GTSAM graph + learned covariances + scan-to-map + echo factors + loop closure",
+    "full": Method("full system", "GTSAM graph + learned covariances + scan-to-map + loop closure",
                    _pipeline(), True),
     "fixed-cov": Method("full − learned cov", "the full system with fixed odometry covariances",
                         _pipeline(fixed_cov=True), True),
     "no-scan-to-map": Method("full − scan-to-map", "the full system without scan-to-map factors",
                              _pipeline(scan_to_map=False), True),
-    "no-echo": Method("full − echo factors", "the full system without raw-echo factors", _pipeline(echo=False),
-                      True),
+    "echo": Method("full + echo factors", "the full system with raw-echo factors (off by default)",
+                   _pipeline(echo=True), True),
     "no-loops": Method("full − loop closure", "the full system without loop closure", _pipeline(loops=False), True),
 }
 

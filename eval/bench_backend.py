@@ -33,11 +33,11 @@ from egst_graph.simulate import simulate
 VARIANTS = {  # name: mapper_config switches
     "none": dict(backend="none"),
     "graph": dict(scan_to_map=False, echo=False, loops=False),
-    "graph+echo": dict(scan_to_map=False, loops=False),
+    "graph+echo": dict(scan_to_map=False, echo=True, loops=False),
     "graph+s2m": dict(echo=False, loops=False),
-    "graph+s2m+echo": dict(loops=False),
+    "graph+s2m+echo": dict(echo=True, loops=False),
     "graph+s2m+loops": dict(echo=False),
-    "graph+s2m+echo+loops": dict(),
+    "graph+s2m+echo+loops": dict(echo=True),
 }
 
 
@@ -59,13 +59,14 @@ def front_end(args, truth, ring, seed: int = 0):
 def ablation(args) -> None:
     import json
 
-    results: dict[str, list[tuple[float, float]]] = {v: [] for v in VARIANTS}
+    variants = {v: VARIANTS[v] for v in args.variants.split(",")} if args.variants else VARIANTS
+    results: dict[str, list[tuple[float, float]]] = {v: [] for v in variants}
     names = []
     for world in args.worlds.split(","):
         for seed in (int(s) for s in args.seeds.split(",")):
             rec, truth = simulate(SimConfig(world=world, duration=60.0 * args.minutes, seed=seed))
             names.append(f"{world}/{seed}")
-            for variant, switches in VARIANTS.items():
+            for variant, switches in variants.items():
                 out = Path(args.out) / "ablation" / world / str(seed) / variant
                 run = MappingRun(front_end(args, truth, rec.ring, seed), Mapper(rec.ring, mapper_config(**switches)),
                                  out, RunInfo(rec.source), {}, truth=truth, flush_frames=0)
@@ -98,6 +99,7 @@ def main() -> None:
     ap.add_argument("--ablation", action="store_true")
     ap.add_argument("--worlds", default="paper-room,l-room,corridor")
     ap.add_argument("--seeds", default="200000,200001")
+    ap.add_argument("--variants", default=None, help=f"ablation: a comma list of {', '.join(VARIANTS)}")
     args = ap.parse_args()
     if args.ablation:
         args.minutes = args.minutes or 2.0
