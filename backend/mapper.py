@@ -90,7 +90,9 @@ class LoopConfig(_Section):
     max_rms: float = Field(0.08, gt=0.0, le=1.0, description="m")
     min_coverage: float = Field(0.85, gt=0.0, le=1.0, description="share of the old submap the new one must also show")
     kernel_width: float = Field(1.0, gt=0.0, le=100.0, description="Cauchy threshold, sigmas")
-    cov_scale: float = Field(4.0, gt=0.0, le=1e4)
+    # Submap registration claims ~5 mm; verified loops are off by 7-10 cm and 2 deg against the
+    # truth (oracle front end, 10 min paper room): sigma x 10. At x 4, 70 % of them were over-ruled.
+    cov_scale: float = Field(100.0, gt=0.0, le=1e4, description="inflation of the submap registration covariance")
     rebuild_frames: int = Field(30, ge=1, description="recent frames re-inserted into the local map after a loop")
     cooldown: int = Field(30, ge=0, description="frames after an accepted loop before looking for the next")
 

@@ -47,7 +47,7 @@ loops:                    # place recognition (polar descriptor) + registration,
   max_rms: 0.08           # m
   min_coverage: 0.85      # share of the old submap (within range) that the new one also shows
   kernel_width: 1.0       # Cauchy, sigmas
-  cov_scale: 4.0
+  cov_scale: 100.0        # registration claims ~5 mm, loops are off by 7-10 cm vs the truth: sigma x 10
   rebuild_frames: 30      # recent frames re-inserted into the local map after a loop
   cooldown: 30            # frames after an accepted loop before looking for the next
 

@@ -68,7 +68,7 @@ def ablation(args) -> None:
             names.append(f"{world}/{seed}")
             for variant, switches in variants.items():
                 out = Path(args.out) / "ablation" / world / str(seed) / variant
-                run = MappingRun(front_end(args, truth, rec.ring, seed), Mapper(rec.ring, mapper_config(**switches)),
+                run = MappingRun(front_end(args, truth, rec.ring, seed), Mapper(rec.ring, mapper_config(args.config, **switches)),
                                  out, RunInfo(rec.source), {}, truth=truth, flush_frames=0)
                 run.run(rec.frames(), rec.ring)
                 m = json.loads((out / "metrics.json").read_text())
