@@ -109,6 +109,20 @@ class LoopCloser:
         """Move the keyframes to their current estimates ``poses[i]`` (after the graph changed)."""
         self._positions = [np.asarray(poses[i][:2], float) for i in self._index]
 
+    def thin_before(self, index: int, spacing: float) -> None:
+        """Of the keyframes before ``index``, keep the first in each ``spacing`` square of their
+        positions: a live run revisiting the same rooms keeps as many as the area needs."""
+        seen: set[tuple[int, int]] = set()
+        keep = []
+        for n, i in enumerate(self._index):
+            cell = tuple(np.floor(self._positions[n] / spacing).astype(int).tolist())
+            if i >= index or cell not in seen:
+                keep.append(n)
+                seen.add(cell)
+        for name in ("_index", "_keys", "_descriptors", "_submaps", "_positions"):
+            values = getattr(self, name)
+            setattr(self, name, [values[n] for n in keep])
+
     def detect(self, index: int, submap: np.ndarray, poses) -> Loop | None:
         """The best verified loop from keyframe ``index`` to an older one, or None.
 

@@ -21,6 +21,9 @@ runs batch Levenberg-Marquardt and rebuilds the occupancy grid at the optimised 
 
 from __future__ import annotations
 
+import copy
+from array import array
+from collections import deque
 from dataclasses import dataclass
 from typing import Literal
 
@@ -94,6 +97,8 @@ class LoopConfig(_Section):
     # truth (oracle front end, 10 min paper room): sigma x 10. At x 4, 70 % of them were over-ruled.
     cov_scale: float = Field(100.0, gt=0.0, le=1e4, description="inflation of the submap registration covariance")
     rebuild_frames: int = Field(30, ge=1, description="recent frames re-inserted into the local map after a loop")
+    frozen_spacing: float = Field(0.5, gt=0.0, le=100.0, description="m: keyframes that leave a live window are "
+                                  "kept one per square of this side (bounded by the area mapped)")
     cooldown: int = Field(30, ge=0, description="frames after an accepted loop before looking for the next")
 
 
@@ -111,6 +116,8 @@ class MapperConfig(_Section):
 
     backend: Literal["none", "graph"] = Field("graph", description="none = the paper's plain composition")
     final_batch: bool = Field(True, description="batch Levenberg-Marquardt over the whole graph at the end")
+    window: int | None = Field(None, ge=10, le=10_000_000, description="frames kept in the pose graph; older "
+                               "ones are frozen, pose and map, so memory stays bounded (live); null = all (offline)")
     odometry: OdometryConfig = OdometryConfig()
     scan_to_map: ScanToMapConfig = ScanToMapConfig()
     echo: EchoConfig = EchoConfig()
@@ -191,8 +198,14 @@ class Mapper:
         self.stamps: list[float] = []
         self.odom: list[np.ndarray] = []
         self.odom_covs: list[np.ndarray] = []
-        self._scans: list[tuple[np.ndarray, np.ndarray]] = []  # (ranges, confidence) float32 per frame
-        self._points: list[np.ndarray] = []  # registration points per frame, base_link
+        # Per frame from self._first on (all of them unless a window freezes the older ones):
+        self._scans: list[tuple[np.ndarray, np.ndarray]] = []  # (ranges, confidence) float32
+        self._points: list[np.ndarray] = []  # registration points, base_link
+        self._first = 0  # frames before it are frozen: their poses here, their scans in _frozen_grid
+        self._frozen = array("d")  # x, y, yaw of each frozen frame
+        self._frozen_grid = OccupancyGrid(c.grid.resolution)
+        self._to_freeze: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque()  # (pose, ranges, conf)
+        self._grid_first = 0  # self._first when the grid was last rebuilt
         self._last_loop = -(10 ** 9)  # frame of the last accepted loop
         self._chi2_s2m = chi2.ppf(c.scan_to_map.gate, 3)
         self._chi2_echo = chi2.ppf(c.echo.gate, 3)
@@ -223,8 +236,40 @@ class Mapper:
                 if k % self.cfg.loops.every == 0:
                     self._close_loops(k, pose, events)
                     pose = self.graph.pose(k)
+        if self.graph is not None and self.cfg.window is not None:
+            self._keep_window(self.cfg.window)
         self.events.extend(f"frame {k} (t={fs.frame.stamp:.2f}s): {e}" for e in events)
         return MapperStep(k, float(fs.frame.stamp), pose, cov, self.odom[-1], self.odom_covs[-1], tuple(events))
+
+    def _keep_window(self, window: int) -> None:
+        """Live runs: once a quarter window too many frames are in the graph, freeze the oldest
+        (their pose stays as it is now, their scan goes into the frozen grid, a couple of frames
+        per step so no frame pays for all of them)."""
+        if len(self) - self._first > window + window // 4:
+            with self.timer.stage("forget"):
+                self._forget_before(len(self) - window)
+        if self._to_freeze:
+            with self.timer.stage("freeze"):
+                for _ in range(min(2, len(self._to_freeze))):
+                    self._integrate(*self._to_freeze.popleft(), grid=self._frozen_grid)
+
+    def _forget_before(self, first: int) -> None:
+        n = first - self._first
+        poses = self.graph.estimate()[:n]
+        for pose, (r, c) in zip(poses, self._scans[:n]):
+            self._frozen.extend(pose)
+            self._to_freeze.append((pose, r, c))
+        del self._scans[:n], self._points[:n], self._integrated_at[:n]
+        self.graph.forget_before(first)
+        self._first = first
+        self.loops.refresh(_PoseLookup(self.pose_of))
+        self.loops.thin_before(first, self.cfg.loops.frozen_spacing)
+
+    def pose_of(self, i: int) -> np.ndarray:
+        """The current estimate of frame ``i``: frozen, or in the graph."""
+        if i < self._first:
+            return np.array(self._frozen[3 * i:3 * i + 3])
+        return self.graph.pose(i)
 
     def _odometry(self, fs: FrontendStep, k: int, events: list[str]) -> tuple[np.ndarray, np.ndarray]:
         o = self.cfg.odometry
@@ -342,7 +387,7 @@ class Mapper:
         near = world[np.linalg.norm(world - pose[:2], axis=1) <= self.geometry.max_range]
         submap = se2.transform_points(se2.inverse(pose), near)
         quiet = k - self._last_loop >= self.cfg.loops.cooldown
-        loop = self.loops.detect(k, submap, _PoseLookup(self.graph)) if quiet else None
+        loop = self.loops.detect(k, submap, _PoseLookup(self.pose_of)) if quiet else None
         self.loops.add(k, submap, pose)
         if loop is not None:
             self.add_loop(loop.i, loop.j, loop.rel, loop.cov, events,
@@ -356,9 +401,12 @@ class Mapper:
         lp = self.cfg.loops
         events = self.events if events is None else events
         cov = cov * lp.cov_scale
-        self.graph.add_loop(i, j, rel, cov, "cauchy", lp.kernel_width)
+        if i < self._first:  # a frozen keyframe: where it is now is a fixed point of the map
+            self.graph.add_loop_prior(j, se2.compose(self.pose_of(i), rel), cov, "cauchy", lp.kernel_width)
+        else:
+            self.graph.add_loop(i, j, rel, cov, "cauchy", lp.kernel_width)
         self.graph.update()
-        d = _log(se2.between(rel, se2.between(self.graph.pose(i), self.graph.pose(j))))
+        d = _log(se2.between(rel, se2.between(self.pose_of(i), self.graph.pose(j))))
         m2 = float(d @ np.linalg.solve(cov, d))
         if m2 > chi2.ppf(0.99, 3):
             self.counters.loops_rejected += 1
@@ -368,17 +416,18 @@ class Mapper:
         events.append(f"loop closed {i}->{j}{' (' + why + ')' if why else ''}")
         self._last_loop = j
         self._rebuild_local_map(len(self.stamps) - 1)
-        self.loops.refresh(_PoseLookup(self.graph))
+        self.loops.refresh(_PoseLookup(self.pose_of))
         return True
 
     def _rebuild_local_map(self, k: int) -> None:
-        first = max(0, k + 1 - self.cfg.loops.rebuild_frames)
-        self.local_map.rebuild([(self.graph.pose(i), self._points[i]) for i in range(first, k + 1)])
+        first = max(self._first, k + 1 - self.cfg.loops.rebuild_frames)
+        self.local_map.rebuild([(self.graph.pose(i), self._points[i - self._first]) for i in range(first, k + 1)])
 
-    def _integrate(self, pose: np.ndarray, ranges: np.ndarray, conf: np.ndarray) -> None:
+    def _integrate(self, pose: np.ndarray, ranges: np.ndarray, conf: np.ndarray,
+                   grid: OccupancyGrid | None = None) -> None:
         gc = self.cfg.grid
         w = np.where(conf >= gc.min_confidence, conf, 0.0)
-        self.grid.integrate(pose, ranges, self.angles, w, gc.max_range, gc.free_beyond, gc.free_margin)
+        (grid or self.grid).integrate(pose, ranges, self.angles, w, gc.max_range, gc.free_beyond, gc.free_margin)
 
     # ---- results -----------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -388,7 +437,7 @@ class Mapper:
         """(F, 3) the estimate of every frame so far."""
         if self.graph is None:
             return np.asarray(self.odom).reshape(-1, 3)
-        return self.graph.estimate()
+        return np.vstack([np.frombuffer(self._frozen).reshape(-1, 3), self.graph.estimate()])
 
     def finish(self) -> np.ndarray:
         """End of an offline run: batch optimisation (if configured), map rebuilt at the result."""
@@ -398,21 +447,30 @@ class Mapper:
 
     def occupancy(self, tol: float = 0.02) -> OccupancyGrid:
         """The occupancy grid at the current estimate: rebuilt from every frame's scan if any pose
-        moved more than ``tol`` since its scan went in (after a loop or the final optimisation)."""
-        poses = self.trajectory()
-        if len(poses) and np.abs(poses[:, :2] - np.asarray(self._integrated_at)[:, :2]).max() > tol:
-            self.grid.clear()
+        moved more than ``tol`` since its scan went in (after a loop or the final optimisation).
+        With a window, the frozen frames come from the frozen grid and the rest are rebuilt."""
+        poses = self.trajectory()[self._first:]
+        if not len(poses):
+            return self.grid
+        moved = np.abs(poses[:, :2] - np.asarray(self._integrated_at)[:, :2]).max() > tol
+        if moved or self._grid_first != self._first:
+            while self._to_freeze:
+                self._integrate(*self._to_freeze.popleft(), grid=self._frozen_grid)
+            if self._first:
+                self.grid = copy.deepcopy(self._frozen_grid)
+            else:
+                self.grid.clear()
             for pose, (r, c) in zip(poses, self._scans):
                 self._integrate(pose, r, c)
-            self._integrated_at = list(poses)
+            self._integrated_at, self._grid_first = list(poses), self._first
         return self.grid
 
 
 class _PoseLookup:
-    """``poses[i]`` over the graph's current estimate, without copying the whole trajectory."""
+    """``poses[i]`` over the current estimate, without copying the whole trajectory."""
 
-    def __init__(self, graph: PoseGraph) -> None:
-        self.graph = graph
+    def __init__(self, pose_of) -> None:
+        self.pose_of = pose_of
 
     def __getitem__(self, i: int) -> np.ndarray:
-        return self.graph.pose(i)
+        return self.pose_of(i)

@@ -128,6 +128,12 @@ class PoseGraph:
         """A loop closure: a between factor, robust by default; the next update iterates more."""
         self.add_factor(gtsam.BetweenFactorPose2(key(i), key(j), _pose2(rel), noise_model(cov, kernel, width)), loop=True)
 
+    def add_loop_prior(self, j: int, pose: np.ndarray, cov: np.ndarray, kernel: Kernel = "cauchy",
+                       width: float = 1.0) -> None:
+        """A loop closure to a pose no longer in the graph (see :meth:`forget_before`): pose j is
+        ``pose``, a prior, robust by default; the next update iterates more."""
+        self.add_factor(gtsam.PriorFactorPose2(key(j), _pose2(pose), noise_model(cov, kernel, width)), loop=True)
+
     def add_factor(self, factor: gtsam.NonlinearFactor, loop: bool = False) -> None:
         """Any GTSAM factor over keys made with :func:`key` (e.g. a ``CustomFactor``); ``loop``
         makes the next iSAM2 update iterate more, as a loop closure needs."""
@@ -217,6 +223,49 @@ class PoseGraph:
             self._isam = gtsam.ISAM2(self._params)
             self._isam.update(self.graph, result)
         return self.graph.error(result)
+
+    def forget_before(self, first: int) -> int:
+        """Drop the poses before ``first`` (bounded memory for live runs); returns how many went.
+
+        The dropped poses are frozen at their estimate: a factor between a dropped pose and a
+        kept one becomes a prior on the kept one at ``frozen * measured``, with the same noise
+        model (the same error, exactly); factors among dropped poses go. The kept poses are then
+        conditioned on the frozen past, as a loop to a frozen pose (:meth:`add_loop_prior`) is.
+        iSAM2 restarts on what is kept.
+        """
+        self.update()
+        gone = [i for i in self._indices if i < first]
+        if not gone:
+            return 0
+        if first not in self:
+            raise ValueError(f"pose {first} is not in the graph: cannot keep the graph from it")
+        estimate = self._isam.calculateEstimate() if self.incremental else self._estimate
+        dropped = {key(i) for i in gone}
+        kept = gtsam.NonlinearFactorGraph()
+        for n in range(self.graph.size()):
+            factor = self.graph.at(n)
+            if factor is None:
+                continue
+            keys = list(factor.keys())
+            inside = [k not in dropped for k in keys]
+            if all(inside):
+                kept.add(factor)
+            elif any(inside):
+                if not (isinstance(factor, gtsam.BetweenFactorPose2) and not inside[0] and inside[1]):
+                    raise ValueError(f"cannot freeze a {type(factor).__name__} over poses "
+                                     f"{[gtsam.Symbol(k).index() for k in keys]}: only between factors "
+                                     f"from an older pose to a newer one")
+                frozen = estimate.atPose2(keys[0]).compose(factor.measured())
+                kept.add(gtsam.PriorFactorPose2(keys[1], frozen, factor.noiseModel()))
+        self._indices = [i for i in self._indices if i >= first]
+        values = gtsam.Values()
+        for i in self._indices:
+            values.insert(key(i), estimate.atPose2(key(i)))
+        self.graph, self.initial, self._estimate = kept, gtsam.Values(values), values
+        if self.incremental:
+            self._isam = gtsam.ISAM2(self._params)
+            self._isam.update(kept, values)
+        return len(gone)
 
     # ---- reading -----------------------------------------------------------------------------
     def pose(self, i: int) -> np.ndarray:

@@ -122,10 +122,14 @@ def main() -> None:
     result = run.run(frames, rec.ring)
     wall, cpu = time.perf_counter() - start, time.thread_time() - cpu0
 
-    print("CPU ms per frame")
-    print(f"{'stage':24s} {'median ms':>10s} {'p95 ms':>8s} {'max ms':>8s}")
+    samples = {**run.timer.samples, **{f"backend.{k}": v for k, v in mapper.timer.samples.items()}}
+    print("CPU ms per frame (flat: the mean of the first and of the last tenth of the frames)")
+    print(f"{'stage':24s} {'median ms':>10s} {'p95 ms':>8s} {'max ms':>8s} {'first 10%':>10s} {'last 10%':>9s}")
     for name, t in result["timings"].items():
-        print(f"{name:24s} {t['median_ms']:10.2f} {t['p95_ms']:8.2f} {t['max_ms']:8.1f}")
+        a = np.asarray(samples.get(name, [np.nan]))
+        tenth = max(1, len(a) // 10)
+        print(f"{name:24s} {t['median_ms']:10.2f} {t['p95_ms']:8.2f} {t['max_ms']:8.1f} "
+              f"{a[:tenth].mean():10.2f} {a[-tenth:].mean():9.2f}")
     total = np.asarray(run.timer.samples["total"])
     tenth = max(1, len(total) // 10)
     print(f"per-frame total, first tenth median {np.median(total[:tenth]):.2f} ms, "

@@ -91,3 +91,22 @@ def test_occupancy_is_rebuilt_at_the_final_poses(recording):
     grid = mapper.occupancy()
     assert np.abs(np.asarray(mapper._integrated_at)[:, :2] - traj[:, :2]).max() <= 0.02
     assert len(grid.occupied_points()) > 100
+
+
+def test_a_window_bounds_what_is_kept_and_keeps_the_accuracy(recording):
+    _, full = _run(recording, {"loops": {"enabled": False}})
+    mapper, windowed = _run(recording, {"loops": {"enabled": False}, "window": 30})
+    frames = len(recording[2])
+    assert len(windowed) == frames and frames > 80
+    assert len(mapper.graph) <= 30 + 30 // 4 and len(mapper._scans) == len(mapper.graph)
+    assert _ate(recording, windowed) < _ate(recording, full) + 0.02
+    grid = mapper.occupancy()  # the frozen frames' grid plus the window, rebuilt
+    assert len(grid.occupied_points()) > 100 and not mapper._to_freeze
+    # a loop to a frozen frame pulls the current pose towards where that frame was left
+    truth = recording[1].poses
+    first, last = 5, frames - 1
+    assert first < mapper._first
+    rel = se2.between(mapper.pose_of(first), se2.compose(mapper.pose_of(first), se2.between(truth[first], truth[last])))
+    assert mapper.add_loop(first, last, rel, np.diag([0.02, 0.02, 0.01]) ** 2)
+    wrong = se2.compose(rel, np.array([1.2, -0.8, 0.6]))
+    assert not mapper.add_loop(first, last, wrong, np.diag([0.02, 0.02, 0.01]) ** 2)

@@ -157,3 +157,23 @@ def test_hopeless_system_raises_and_keeps_the_prediction():
         g.update()
     assert g.pose(1) == pytest.approx([1.0, 0, 0])  # the prediction, nothing lost
     assert g.pose(0) == pytest.approx([0.0, 0, 0], abs=1e-9)
+
+
+def test_forget_before_keeps_the_estimate_and_bounds_the_graph():
+    g, truth = _square_graph(True, noise=0.01)
+    before = g.estimate()
+    assert g.forget_before(8) == 8
+    assert len(g) == len(truth) - 8 and g.indices[0] == 8
+    # conditioning on the past at its optimum leaves the optimum of the rest where it was
+    assert np.abs(g.estimate() - before[8:]).max() < 5e-3  # (iSAM2 before: lazy, millimetres)
+    assert g.marginal_covariance(8)[0, 0] > 0  # pose 8 hangs on pose 7's odometry, not pinned
+    # a loop to a forgotten pose is a prior at where that pose was left
+    n = len(truth)
+    g.add_pose(n, se2.compose(g.pose(n - 1), np.array([0.5, 0.0, 0.0])))
+    g.add_between(n - 1, n, np.array([0.5, 0.0, 0.0]), np.diag([0.05, 0.05, 0.01]) ** 2)
+    g.add_loop_prior(n, se2.compose(before[4], np.array([0.5, 0.0, 0.0])), np.diag([0.01, 0.01, 0.005]) ** 2)
+    g.update()
+    assert np.abs(g.pose(n)[:2] - se2.compose(before[4], [0.5, 0.0, 0.0])[:2]).max() < 0.05
+    assert g.forget_before(3) == 0  # already gone: nothing to do
+    with pytest.raises(ValueError, match="pose 1000 is not in the graph"):
+        g.forget_before(1000)
