@@ -154,6 +154,31 @@ class Counters:
     gaps: int = 0
 
 
+class Rows:
+    """Fixed-shape rows in one growing float64 buffer, 8 bytes a number and no object per row:
+    what the mapper keeps of every frame however long it runs. ``rows[i]`` is a copy;
+    ``np.asarray(rows)`` is ``(N, *shape)``."""
+
+    def __init__(self, *shape: int) -> None:
+        self.shape, self._size = shape, int(np.prod(shape))
+        self._data = array("d")
+
+    def append(self, row) -> None:
+        self._data.extend(np.asarray(row, float).ravel().tolist())
+
+    def __len__(self) -> int:
+        return len(self._data) // self._size
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        if not -len(self) <= i < len(self):
+            raise IndexError(f"row {i} of {len(self)}")
+        i %= len(self)
+        return np.array(self._data[i * self._size:(i + 1) * self._size]).reshape(self.shape)
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        return np.array(self._data, dtype=dtype or float).reshape(-1, *self.shape)
+
+
 def _log(pose: np.ndarray) -> np.ndarray:
     return np.asarray(gtsam.Pose2.Logmap(gtsam.Pose2(*map(float, pose))))
 
@@ -195,14 +220,14 @@ class Mapper:
         self.counters = Counters()
         self.timer = StageTimer()  # ms per frame of each back-end stage
         self.events: list[str] = []
-        self.stamps: list[float] = []
-        self.odom: list[np.ndarray] = []
-        self.odom_covs: list[np.ndarray] = []
+        self.stamps = array("d")
+        self.odom = Rows(3)  # the plain composition (odom frame) ...
+        self.odom_covs = Rows(3, 3)  # ... and its covariance, every frame
         # Per frame from self._first on (all of them unless a window freezes the older ones):
         self._scans: list[tuple[np.ndarray, np.ndarray]] = []  # (ranges, confidence) float32
         self._points: list[np.ndarray] = []  # registration points, base_link
         self._first = 0  # frames before it are frozen: their poses here, their scans in _frozen_grid
-        self._frozen = array("d")  # x, y, yaw of each frozen frame
+        self._frozen = Rows(3)  # x, y, yaw of each frozen frame
         self._frozen_grid = OccupancyGrid(c.grid.resolution)
         self._to_freeze: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque()  # (pose, ranges, conf)
         self._grid_first = 0  # self._first when the grid was last rebuilt
@@ -257,7 +282,7 @@ class Mapper:
         n = first - self._first
         poses = self.graph.estimate()[:n]
         for pose, (r, c) in zip(poses, self._scans[:n]):
-            self._frozen.extend(pose)
+            self._frozen.append(pose)
             self._to_freeze.append((pose, r, c))
         del self._scans[:n], self._points[:n], self._integrated_at[:n]
         self.graph.forget_before(first)
@@ -268,7 +293,7 @@ class Mapper:
     def pose_of(self, i: int) -> np.ndarray:
         """The current estimate of frame ``i``: frozen, or in the graph."""
         if i < self._first:
-            return np.array(self._frozen[3 * i:3 * i + 3])
+            return self._frozen[i]
         return self.graph.pose(i)
 
     def _odometry(self, fs: FrontendStep, k: int, events: list[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -437,7 +462,7 @@ class Mapper:
         """(F, 3) the estimate of every frame so far."""
         if self.graph is None:
             return np.asarray(self.odom).reshape(-1, 3)
-        return np.vstack([np.frombuffer(self._frozen).reshape(-1, 3), self.graph.estimate()])
+        return np.vstack([np.asarray(self._frozen), self.graph.estimate()])
 
     def finish(self) -> np.ndarray:
         """End of an offline run: batch optimisation (if configured), map rebuilt at the result."""

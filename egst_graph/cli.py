@@ -208,7 +208,8 @@ def live(
     from egst_graph.bag import read_bag
     from egst_graph.driver import A21Driver
     from egst_graph.frames import RingGeometry
-    from egst_graph.live import InThread, LiveSession, live_configs, replay_frames, run, stop_on_signals
+    from egst_graph.live import (InThread, LiveSession, live_configs, live_mapper_config, replay_frames, run,
+                                 stop_on_signals)
     from egst_graph.pipeline import mapper_config, model_info
     from frontend.inference import FrontEnd
 
@@ -220,7 +221,7 @@ def live(
         fail(f"--rate {rate}: must be >= 0 (0 = as fast as possible)")
     try:
         drv_cfg, live_cfg = live_configs(config, port, protocol, schedule)
-        map_cfg = mapper_config(map_config, backend)
+        map_cfg = live_mapper_config(mapper_config(map_config, backend), live_cfg)
         rec = read_bag(replay)[0] if replay else None
         frontend = FrontEnd.load(model)
         ring = rec.ring if rec is not None else RingGeometry.from_config(drv_cfg.ring)

@@ -48,8 +48,15 @@ class LiveConfig(_Section):
     latency_window: int = Field(100, ge=1, le=100_000, description="frames in the status line's latency figures")
     max_backlog: int = Field(10, ge=1, le=10_000, description="frames waiting for the mapper before the oldest "
                              "is dropped (bounds latency: about 3 s at 3 Hz)")
+    window: int = Field(1800, ge=10, le=10_000_000, description="frames in the live pose graph (10 min at 3 Hz) "
+                        "unless the back-end config sets its own: older frames are frozen, so memory stays bounded")
     egst_bag: bool = Field(False, description="also write the egst/ bag at the end; keeps every frame's "
                            "generated scan in memory (about 12 KB a frame), so off for long runs")
+
+
+def live_mapper_config(map_cfg, live_cfg: LiveConfig):
+    """The back-end config of a live run: the live window unless the back-end YAML sets one."""
+    return map_cfg if map_cfg.window is not None else map_cfg.model_copy(update={"window": live_cfg.window})
 
 
 def live_configs(path: str | Path | None, ports: list[str] = (), protocol: str | None = None,

@@ -12,6 +12,8 @@ one file system. Readers here are for tests and other tools.
 
 from __future__ import annotations
 
+from array import array
+
 import json
 import math
 import os
@@ -158,7 +160,7 @@ class StageTimer:
 
     def __init__(self, clock: Callable[[], float] = time.perf_counter) -> None:
         self.clock = clock  # seconds; replaceable so that tests can drive it
-        self.samples: dict[str, list[float]] = {}
+        self.samples: dict[str, array] = {}  # ms, 8 bytes a sample: a 2-hour live run keeps them all
 
     @contextmanager
     def stage(self, name: str) -> Iterator[None]:
@@ -166,7 +168,7 @@ class StageTimer:
         try:
             yield
         finally:
-            self.samples.setdefault(name, []).append((self.clock() - start) * 1e3)
+            self.samples.setdefault(name, array("d")).append((self.clock() - start) * 1e3)
 
     def summary(self) -> dict[str, dict[str, float]]:
         out = {}

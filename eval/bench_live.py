@@ -84,9 +84,11 @@ def front_end(args, world, pose_at):
 
 def mapper(args):
     from backend.mapper import Mapper
+    from egst_graph.live import LiveConfig, live_mapper_config
     from egst_graph.pipeline import mapper_config
 
-    return Mapper(GEOMETRY, mapper_config(None, args.backend))
+    live = LiveConfig() if args.window is None else LiveConfig(window=args.window)
+    return Mapper(GEOMETRY, live_mapper_config(mapper_config(None, args.backend), live))
 
 
 def windows(x: np.ndarray, n: int) -> list[np.ndarray]:
@@ -225,6 +227,7 @@ def main() -> None:
     ap.add_argument("--model", help="front-end model (default: shipped)")
     ap.add_argument("--oracle", action="store_true", help="truth with noise instead of the learned front end")
     ap.add_argument("--backend", default="graph", choices=["graph", "none"], help="none = plain composition")
+    ap.add_argument("--window", type=int, default=None, help="frames in the pose graph (default: egst live's)")
     args = ap.parse_args()
     bench_pty(args) if args.mode == "pty" else bench_replay(args)
 
