@@ -17,8 +17,11 @@ $(VENV)/.installed: $(PY) pyproject.toml
 	$(PIP) install -q -e .
 	touch $@
 
+# The open3d extra (generalized ICP for scan-to-map) is optional: if it cannot be installed, its
+# tests skip and say why.
 $(VENV)/.installed-dev: $(VENV)/.installed
 	$(PIP) install -q -e ".[dev]"
+	$(PIP) install -q -e ".[open3d]" || echo "open3d extra not installed: its tests will skip"
 	touch $@
 
 install: $(VENV)/.installed

@@ -54,6 +54,8 @@ class OdometryConfig(_Section):
 
 class ScanToMapConfig(_Section):
     enabled: bool = True
+    method: Literal["kiss-icp", "open3d-gicp"] = Field("kiss-icp", description="the alignment before the "
+                                                       "point-to-line polish; open3d-gicp needs the open3d extra")
     min_confidence: float = Field(0.5, ge=0.0, le=1.0, description="beams below this are not registered")
     voxel_size: float = Field(0.10, gt=0.0, le=2.0, description="m, kiss-icp voxel map")
     points_per_voxel: int = Field(4, ge=1, le=100)
@@ -61,6 +63,8 @@ class ScanToMapConfig(_Section):
     max_correspondence: float = Field(0.5, gt=0.0, le=5.0, description="m")
     kernel: float = Field(0.05, gt=0.0, le=10.0, description="kiss-icp Geman-McClure scale, m^2")
     min_points: int = Field(30, ge=3, le=10000)
+    polish_iterations: int = Field(4, ge=0, le=20, description="point-to-line Gauss-Newton steps after the "
+                                   "alignment (10 min paper room: 4 give ATE 0.054 m against 0.083 m with 1)")
     min_sigma: float = Field(0.03, gt=0.0, le=1.0, description="m: floor on the registration residual spread")
     cov_scale: float = Field(4.0, gt=0.0, le=1e4, description="inflation of the registration covariance "
                              "(scan points of one frame are not independent)")
@@ -206,7 +210,8 @@ class Mapper:
         self.graph = PoseGraph(incremental=True) if c.backend == "graph" else None
         s = c.scan_to_map
         self.local_map = LocalMap(s.voxel_size, s.radius, s.points_per_voxel)
-        self.matcher = ScanMatcher(s.max_correspondence, s.kernel, min_points=s.min_points, min_sigma=s.min_sigma)
+        self.matcher = ScanMatcher(s.max_correspondence, s.kernel, s.polish_iterations, min_points=s.min_points,
+                                   min_sigma=s.min_sigma, method=s.method)
         self.echo = EchoModel(geometry, c.echo.incidence_deg, c.echo.sigma, c.echo.huber,
                               iterations=c.echo.iterations, min_readings=c.echo.min_readings)
         lp = c.loops

@@ -2,7 +2,9 @@
 
 The map is kiss-icp's voxel hash map of scan end points (planar points, z = 0), bounded to
 ``radius`` around the robot so the per-frame cost stays flat. kiss-icp's robust point-to-point
-ICP finds the pose; a few confidence-weighted point-to-line Gauss-Newton steps (lines from the
+ICP finds the pose (or, with ``method="open3d-gicp"`` and open3d installed, open3d's generalized
+ICP with 2-D covariances computed here: open3d's own, from 3-D neighbourhoods, are degenerate
+for z = 0 points); a few confidence-weighted point-to-line Gauss-Newton steps (lines from the
 map points' PCA normals) then polish it and give its covariance, ``sigma^2 (J^T W J)^-1``, from the point-to-line Hessian and the
 residual spread: a wall constrains the pose across itself, not along itself, and the covariance
 says so (a point-to-point Hessian would claim both).
@@ -11,6 +13,7 @@ says so (a point-to-point Hessian would claim both).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from kiss_icp.mapping import VoxelHashMap
@@ -34,6 +37,16 @@ class Match:
 def planar_xyz(points: np.ndarray) -> np.ndarray:
     """``(P, 2)`` planar points as the ``(P, 3)`` float64 array (z = 0) kiss-icp takes."""
     return np.ascontiguousarray(np.c_[points, np.zeros(len(points))], dtype=np.float64)
+
+
+def line_covariances(normals: np.ndarray, eps: float = 1e-3) -> np.ndarray:
+    """(P, 3, 3) generalized-ICP covariances of planar points lying on lines with unit ``normals
+    (P, 2)``: spread 1 along the line, ``eps`` across it and out of the plane (z = 0 is known)."""
+    along = np.c_[-normals[:, 1], normals[:, 0], np.zeros(len(normals))]
+    across = np.c_[normals, np.zeros(len(normals))]
+    up = np.broadcast_to([0.0, 0.0, 1.0], across.shape)
+    outer = lambda v: v[:, :, None] * v[:, None, :]  # noqa: E731
+    return outer(along) + eps * (outer(across) + outer(up))
 
 
 def point_normals(points: np.ndarray, cloud: np.ndarray, tree: cKDTree, neighbours: int = 6) -> np.ndarray:
@@ -106,8 +119,19 @@ class LocalMap:
 class ScanMatcher:
     """kiss-icp alignment followed by a weighted point-to-line polish with covariance."""
 
-    def __init__(self, max_correspondence: float = 0.5, kernel: float = 0.2, polish_iterations: int = 1,
-                 min_points: int = 20, min_sigma: float = 0.02, max_iterations: int = 10) -> None:
+    def __init__(self, max_correspondence: float = 0.5, kernel: float = 0.2, polish_iterations: int = 4,
+                 min_points: int = 20, min_sigma: float = 0.02, max_iterations: int = 10,
+                 method: Literal["kiss-icp", "open3d-gicp"] = "kiss-icp") -> None:
+        if method == "open3d-gicp":
+            try:
+                import open3d  # noqa: F401
+            except ImportError as err:
+                raise ImportError(f"scan_to_map.method open3d-gicp needs open3d ({err}): pip install "
+                                  f"'egst-graph[open3d]', and the system library libusb-1.0-0") from None
+        elif method != "kiss-icp":
+            raise ValueError(f"unknown registration method {method!r}; use kiss-icp or open3d-gicp")
+        self.method = method
+        self.max_iterations = max_iterations
         self.max_correspondence = max_correspondence
         self.kernel = kernel
         self.polish_iterations = polish_iterations
@@ -120,9 +144,7 @@ class ScanMatcher:
         """Pose of the scan ``local_points (P, 2)`` in ``local_map``, from ``guess``; None if it cannot tell."""
         if len(local_points) < self.min_points or len(local_map) < self.min_points:
             return None
-        t = self._icp.align_points_to_map(planar_xyz(local_points), local_map.voxel_map, se2.to_matrix(guess),
-                                          self.max_correspondence, self.kernel)
-        pose = se2.from_matrix(t)
+        pose = se2.from_matrix(self._align(local_points, local_map, guess))
         for _ in range(self.polish_iterations):
             system = self._point_to_line(local_points, weights, local_map, pose)
             if system is None:
@@ -139,6 +161,28 @@ class ScanMatcher:
         h, _, sigma2, n_in = system
         cov = sigma2 * np.linalg.inv(h + 1e-9 * np.trace(h) * np.eye(3))
         return Match(pose, 0.5 * (cov + cov.T), n_in, n_in / len(local_points), float(np.sqrt(sigma2)))
+
+    def _align(self, local_points: np.ndarray, local_map: LocalMap, guess: np.ndarray) -> np.ndarray:
+        """4x4 pose of the scan in the map: kiss-icp on the voxel map, or open3d's generalized ICP."""
+        if self.method == "kiss-icp":
+            return self._icp.align_points_to_map(planar_xyz(local_points), local_map.voxel_map,
+                                                 se2.to_matrix(guess), self.max_correspondence, self.kernel)
+        import open3d as o3d
+
+        reg = o3d.pipelines.registration
+
+        def cloud(points: np.ndarray, normals: np.ndarray):
+            c = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(planar_xyz(points)))
+            c.covariances = o3d.utility.Matrix3dVector(line_covariances(normals))
+            return c
+
+        map_points, _ = local_map.tree()
+        source = cloud(local_points, point_normals(local_points, local_points, cKDTree(local_points)))
+        target = cloud(map_points, local_map.normals(np.arange(len(map_points))))
+        result = reg.registration_generalized_icp(
+            source, target, self.max_correspondence, se2.to_matrix(guess),
+            reg.TransformationEstimationForGeneralizedICP(), reg.ICPConvergenceCriteria(max_iteration=self.max_iterations))
+        return np.asarray(result.transformation)
 
     def _point_to_line(self, pts: np.ndarray, w: np.ndarray, local_map: LocalMap, pose: np.ndarray):
         """Weighted normal equations of the point-to-line residuals at ``pose``.

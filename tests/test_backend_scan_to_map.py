@@ -75,3 +75,29 @@ def test_local_map_forgets_far_points():
     m.add(np.zeros(3), np.array([[1.0, 0.0], [2.0, 0.0]]))
     m.add(np.array([10.0, 0.0, 0.0]), np.array([[1.0, 0.0]]))  # robot 10 m away: old points dropped
     assert np.allclose(m.points(), [[11.0, 0.0]])
+
+
+def test_open3d_generalized_icp_recovers_the_same_offset():
+    pytest.importorskip("open3d", reason="the open3d extra is not installed (or libusb-1.0-0 is missing)")
+    rng = np.random.default_rng(1)
+    p0 = np.array([2.0, 1.5, 0.3])
+    m = _map(ROOM, p0)
+    p1 = se2.compose(p0, [0.25, 0.05, 0.06])
+    pts = _scan_points(p1, ROOM, rng, noise=0.02)
+    match = ScanMatcher(kernel=0.05, method="open3d-gicp").register(pts, np.ones(len(pts)), m,
+                                                                   se2.compose(p1, [0.1, -0.08, 0.05]))
+    assert match is not None and match.inlier_fraction > 0.9
+    assert np.abs(match.pose[:2] - p1[:2]).max() < 0.015
+    assert abs(se2.wrap(match.pose[2] - p1[2])) < np.radians(0.5)
+
+
+def test_line_covariances_are_flat_across_the_line_and_out_of_the_plane():
+    from backend.scan_to_map import line_covariances
+
+    c = line_covariances(np.array([[0.0, 1.0]]), eps=1e-3)[0]  # a wall along x
+    assert np.allclose(np.diag(c), [1.0, 1e-3, 1e-3]) and np.allclose(c, c.T)
+
+
+def test_unknown_method_is_named():
+    with pytest.raises(ValueError, match="unknown registration method 'gicp'"):
+        ScanMatcher(method="gicp")
