@@ -120,6 +120,10 @@ class MapperConfig(_Section):
 
     backend: Literal["none", "graph"] = Field("graph", description="none = the paper's plain composition")
     final_batch: bool = Field(True, description="batch Levenberg-Marquardt over the whole graph at the end")
+    # 30 min paper room: 0.1 against 0.01 takes the per-frame p95 from 13.1 to 9.5 ms for an
+    # incremental ATE of 0.062 against 0.056 m (the offline batch at the end is not affected)
+    relinearize_threshold: float = Field(0.1, gt=0.0, le=10.0, description="iSAM2: a pose's linearisation "
+                                         "is redone when its update exceeds this (tangent units)")
     window: int | None = Field(None, ge=10, le=10_000_000, description="frames kept in the pose graph; older "
                                "ones are frozen, pose and map, so memory stays bounded (live); null = all (offline)")
     odometry: OdometryConfig = OdometryConfig()
@@ -207,7 +211,7 @@ class Mapper:
         self.geometry = geometry
         self.angles = scan_angles()
         c = self.cfg
-        self.graph = PoseGraph(incremental=True) if c.backend == "graph" else None
+        self.graph = PoseGraph(True, c.relinearize_threshold) if c.backend == "graph" else None
         s = c.scan_to_map
         self.local_map = LocalMap(s.voxel_size, s.radius, s.points_per_voxel)
         self.matcher = ScanMatcher(s.max_correspondence, s.kernel, s.polish_iterations, min_points=s.min_points,

@@ -4,6 +4,8 @@
 
 backend: graph            # none = the paper's plain composition of relative poses; graph = GTSAM pose graph
 final_batch: true         # offline: batch Levenberg-Marquardt over the whole graph at the end
+relinearize_threshold: 0.1  # iSAM2 (0.01: p95 13.1 instead of 9.5 ms per frame, incremental ATE 0.056 vs 0.062 m)
+window: null              # frames kept in the pose graph (egst live: live.window, 1800); null = all
 
 odometry:                 # the front end's relative poses, one between factor per frame
   covariance: learned     # learned = the pose head's covariance; fixed = fixed_sigmas
