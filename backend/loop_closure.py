@@ -82,7 +82,7 @@ class LoopCloser:
         self.voxel_size = voxel_size
         self._index: list[int] = []
         self._keys: list[np.ndarray] = []  # ring occupancy, rotation invariant
-        self._descriptors: list[np.ndarray] = []
+        self._descriptors: list[np.ndarray] = []  # bool: 600 bytes a keyframe, not 4.8 KB
         self._submaps: list[np.ndarray] = []
         self._positions: list[np.ndarray] = []  # keyframe estimates, for the search radius
 
@@ -100,7 +100,7 @@ class LoopCloser:
         submap = self._thin(submap)
         d = polar_descriptor(submap, self.rings, self.sectors, self.max_range)
         self._index.append(index)
-        self._descriptors.append(d)
+        self._descriptors.append(d.astype(bool))
         self._keys.append(d.mean(1))
         self._submaps.append(submap.astype(np.float32))
         self._positions.append(np.asarray(pose[:2], float))
@@ -109,9 +109,10 @@ class LoopCloser:
         """Move the keyframes to their current estimates ``poses[i]`` (after the graph changed)."""
         self._positions = [np.asarray(poses[i][:2], float) for i in self._index]
 
-    def thin_before(self, index: int, spacing: float) -> None:
+    def thin_before(self, index: int, spacing: float, most: int) -> None:
         """Of the keyframes before ``index``, keep the first in each ``spacing`` square of their
-        positions: a live run revisiting the same rooms keeps as many as the area needs."""
+        positions (a live run revisiting the same rooms keeps as many as the area needs), and of
+        those the newest ``most`` (a drifting estimate keeps finding new squares)."""
         seen: set[tuple[int, int]] = set()
         keep = []
         for n, i in enumerate(self._index):
@@ -119,6 +120,10 @@ class LoopCloser:
             if i >= index or cell not in seen:
                 keep.append(n)
                 seen.add(cell)
+        old = [n for n in keep if self._index[n] < index]
+        if len(old) > most:
+            gone = set(old[:len(old) - most])
+            keep = [n for n in keep if n not in gone]
         for name in ("_index", "_keys", "_descriptors", "_submaps", "_positions"):
             values = getattr(self, name)
             setattr(self, name, [values[n] for n in keep])
@@ -141,7 +146,7 @@ class LoopCloser:
             return None
         desc = polar_descriptor(submap, self.rings, self.sectors, self.max_range)
         ring_gap = np.abs(np.asarray(self._keys)[old] - desc.mean(1)).sum(1)
-        scored = sorted((*descriptor_distance(desc, self._descriptors[n]), n)
+        scored = sorted((*descriptor_distance(desc, self._descriptors[n].astype(float)), n)
                         for n in old[np.argsort(ring_gap)[: self.candidates]])
         best: Loop | None = None
         for dist, shift, n in scored[: self.verify]:

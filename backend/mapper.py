@@ -103,6 +103,8 @@ class LoopConfig(_Section):
     rebuild_frames: int = Field(30, ge=1, description="recent frames re-inserted into the local map after a loop")
     frozen_spacing: float = Field(0.5, gt=0.0, le=100.0, description="m: keyframes that leave a live window are "
                                   "kept one per square of this side (bounded by the area mapped)")
+    frozen_keyframes: int = Field(2000, ge=1, description="at most this many frozen keyframes (the newest), "
+                                  "about 3 KB each")
     cooldown: int = Field(30, ge=0, description="frames after an accepted loop before looking for the next")
 
 
@@ -297,7 +299,7 @@ class Mapper:
         self.graph.forget_before(first)
         self._first = first
         self.loops.refresh(_PoseLookup(self.pose_of))
-        self.loops.thin_before(first, self.cfg.loops.frozen_spacing)
+        self.loops.thin_before(first, self.cfg.loops.frozen_spacing, self.cfg.loops.frozen_keyframes)
 
     def pose_of(self, i: int) -> np.ndarray:
         """The current estimate of frame ``i``: frozen, or in the graph."""

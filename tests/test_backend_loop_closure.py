@@ -64,3 +64,16 @@ def test_recent_and_far_keyframes_are_not_candidates():
     assert closer.detect(30, _submap(p, L_ROOM), {0: p, 30: p}) is None  # too recent
     far = p + [3.0, 0, 0]
     assert closer.detect(100, _submap(p, L_ROOM), {0: p, 100: far}) is None  # estimate says far away
+
+
+def test_frozen_keyframes_are_thinned_by_area_and_capped():
+    closer = LoopCloser(ScanMatcher(kernel=0.05), min_separation=50)
+    sub = _submap(np.array([1.5, 1.5, 0.0]), L_ROOM)
+    for k in range(40):  # keyframes every 0.1 m along x, then two far apart
+        closer.add(k, sub, np.array([0.1 * k, 0.0, 0.0]))
+    closer.add(40, sub, np.array([10.0, 0.0, 0.0]))
+    closer.add(41, sub, np.array([20.0, 0.0, 0.0]))
+    closer.thin_before(38, spacing=0.5, most=100)
+    assert closer._index == [0, 5, 10, 15, 20, 25, 30, 35, 38, 39, 40, 41]  # one per 0.5 m; the recent kept
+    closer.thin_before(38, spacing=0.5, most=3)
+    assert closer._index == [25, 30, 35, 38, 39, 40, 41]
