@@ -110,3 +110,15 @@ def test_a_window_bounds_what_is_kept_and_keeps_the_accuracy(recording):
     assert mapper.add_loop(first, last, rel, np.diag([0.02, 0.02, 0.01]) ** 2)
     wrong = se2.compose(rel, np.array([1.2, -0.8, 0.6]))
     assert not mapper.add_loop(first, last, wrong, np.diag([0.02, 0.02, 0.01]) ** 2)
+
+
+def test_rows_keep_fixed_shape_rows_compactly():
+    from backend.mapper import Rows
+
+    rows = Rows(3, 3)
+    for k in range(4):
+        rows.append(np.eye(3) * k)
+    assert len(rows) == 4 and np.asarray(rows).shape == (4, 3, 3)
+    assert np.array_equal(rows[-1], np.eye(3) * 3) and np.array_equal(rows[1], np.eye(3))
+    with pytest.raises(IndexError, match="row 4 of 4"):
+        rows[4]
