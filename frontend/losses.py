@@ -21,6 +21,8 @@ class LossConfig(_Section):
     curvature_neighbours: int = Field(1, ge=1, le=30, description="paper's N: triangle of beams j-N, j, j+N")
     pose_nll: float = Field(1.0, ge=0.0, description="weight of the pose Gaussian NLL")
     pose_huber: float = Field(1.0, ge=0.0, description="weight of a Huber loss on the pose mean (normalised)")
+    pose_mse: float = Field(0.0, ge=0.0, description="weight of a squared loss on the pose mean (normalised): "
+                            "unlike Huber's, its pull grows with the error, so large turns are not shrunk")
 
 
 def polar_points(ranges: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
@@ -91,6 +93,7 @@ def pose_loss(out: PoseOutput, target: torch.Tensor, valid: torch.Tensor,
     w = valid.to(e.dtype)
     n = w.sum().clamp_min(1)
     losses = {"nll": (gaussian_nll(e, out.chol) * w).sum() / n,
-              "huber": (F.huber_loss(e, torch.zeros_like(e), reduction="none").sum(-1) * w).sum() / n}
-    losses["pose"] = cfg.pose_nll * losses["nll"] + cfg.pose_huber * losses["huber"]
+              "huber": (F.huber_loss(e, torch.zeros_like(e), reduction="none").sum(-1) * w).sum() / n,
+              "mse": ((e ** 2).sum(-1) * w).sum() / n}
+    losses["pose"] = cfg.pose_nll * losses["nll"] + cfg.pose_huber * losses["huber"] + cfg.pose_mse * losses["mse"]
     return losses

@@ -16,7 +16,7 @@ import os
 import platform
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Literal
 
 import numpy as np
 import torch
@@ -27,8 +27,9 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from egst_graph.config import RingConfig, _Section, load
 from egst_graph.frames import RingGeometry, scan_angles
 from frontend.calibrate import calibrate
-from frontend.checkpoint import load_training_state, save_model, save_training_state
+from frontend.checkpoint import load_model, load_training_state, save_model, save_training_state
 from frontend.data import DataConfig, FrameData, WindowDataset, build_split
+from frontend.inference import DEFAULT_MODEL
 from frontend.losses import LossConfig, pose_loss, scan_loss
 from frontend.model import FrontendNet, ModelConfig, ScanOutput
 
@@ -46,6 +47,10 @@ class TrainConfig(_Section):
     motion_noise: tuple[float, float, float] = Field(
         (0.03, 0.03, 0.02), description="1-sigma (m, m, rad) added to the fed-back motions, as the pose head errs")
     rotate: bool = Field(True, description="12-fold rotational symmetry augmentation")
+    init: str | None = Field(None, description="start from this model's weights (a model path, or 'default' "
+                             "for the shipped one); its network config must equal model:")
+    learn: Literal["all", "pose"] = Field("all", description="pose: only the pose head learns, the scan "
+                                          "generator stays as it is (fine-tuning the odometry)")
     val_windows: int = Field(2048, ge=1, description="validation windows for the per-epoch loss")
     ring: RingConfig = RingConfig()
     data: DataConfig = DataConfig()
@@ -100,8 +105,9 @@ def pick_device(name: str, local_rank: int = 0) -> torch.device:
 
 
 def losses_of(net: torch.nn.Module, batch: dict[str, torch.Tensor], angles: torch.Tensor, max_range: float,
-              cfg: LossConfig) -> dict[str, torch.Tensor]:
-    """All losses of one batch: both generated scans (the previous one where it exists) and the pose."""
+              cfg: LossConfig, scans_learn: bool = True) -> dict[str, torch.Tensor]:
+    """All losses of one batch: both generated scans (the previous one where it exists) and the
+    pose; ``total`` leaves the scans out when only the pose head learns."""
     out = net(batch["state"], batch["range"], batch["age"], batch["motion"])
     valid = batch["valid"]
     cur = scan_loss(out.cur, batch["scan_cur"], angles, max_range, cfg)
@@ -111,7 +117,7 @@ def losses_of(net: torch.nn.Module, batch: dict[str, torch.Tensor], angles: torc
         for k, v in scan_loss(prev, batch["scan_prev"][valid], angles, max_range, cfg).items():
             losses[k] = 0.5 * (losses[k] + v)
     losses.update(pose_loss(out.pose, batch["target"], valid, cfg))
-    losses["total"] = losses["scan"] + losses["pose"]
+    losses["total"] = losses["scan"] + losses["pose"] if scans_learn else losses["pose"]
     return losses
 
 
@@ -158,10 +164,19 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, data: tuple[F
     val_loader = torch.utils.data.DataLoader(torch.utils.data.Subset(val_ds, val_idx.tolist()), 256)
 
     net = FrontendNet(cfg.model, geometry).to(device)
+    if cfg.init is not None:
+        start, start_geometry, start_meta = load_model(DEFAULT_MODEL if cfg.init == "default" else cfg.init)
+        if start.cfg != cfg.model or start_geometry.mismatch(geometry) is not None:
+            raise ValueError(f"init {cfg.init}: its network or ring differs from this config's "
+                             f"(model: {start_meta.get('model')})")
+        net.load_state_dict(start.state_dict())
+    if cfg.learn == "pose":
+        net.generator.requires_grad_(False)
     model: torch.nn.Module = net
     if world.size > 1:
         model = torch.nn.parallel.DistributedDataParallel(net, device_ids=[device.index] if device.type == "cuda" else None)
-    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    opt = torch.optim.AdamW([p for p in net.parameters() if p.requires_grad], lr=cfg.lr,
+                            weight_decay=cfg.weight_decay)
     total_steps = cfg.epochs * len(loader)
     if total_steps == 0:
         raise ValueError(f"{len(train_ds)} training windows are fewer than one batch of {cfg.batch_size} per process")
@@ -196,7 +211,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, data: tuple[F
             sums: dict[str, float] = {}
             t0, seen = time.time(), 0
             for i, batch in enumerate(loader):
-                losses = losses_of(model, _to(batch, device), angles, max_range, cfg.loss)
+                losses = losses_of(model, _to(batch, device), angles, max_range, cfg.loss, cfg.learn == "all")
                 opt.zero_grad(set_to_none=True)
                 losses["total"].backward()
                 torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.grad_clip)

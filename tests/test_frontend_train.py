@@ -151,3 +151,19 @@ def test_shipped_default_model_loads_and_runs():
     rec, _ = toy_recording(2, 4.0)
     steps = [front.step(f) for f in rec.frames()]
     assert np.all(np.linalg.eigvalsh(np.array([s.rel_cov for s in steps[1:]])) > 0)
+
+
+def test_pose_only_fine_tuning_leaves_the_scan_generator_alone(trained, tmp_path):
+    out, _ = trained
+    cfg = TrainConfig.model_validate({**TINY, "epochs": 1, "init": str(out / "model"), "learn": "pose",
+                                      "loss": {"pose_mse": 1.0}})
+    train(cfg, tmp_path, data=(toy_data([0, 1]), toy_data([7])), progress=False, log=lambda s: None)
+    before, _, _ = load_model(out / "model")
+    after, _, _ = load_model(tmp_path / "model")
+    gen_a, gen_b = before.generator.state_dict(), after.generator.state_dict()
+    assert all(torch.equal(gen_a[k], gen_b[k]) for k in gen_a)
+    head_a, head_b = before.pose_head.state_dict(), after.pose_head.state_dict()
+    assert any(not torch.equal(head_a[k], head_b[k]) for k in head_a)
+    with pytest.raises(ValueError, match="its network or ring differs"):
+        train(TrainConfig.model_validate({**TINY, "init": str(out / "model"), "model": {**TINY["model"], "d_model": 32}}),
+              tmp_path / "other", data=(toy_data([0]), toy_data([7])), progress=False, log=lambda s: None)

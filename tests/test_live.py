@@ -246,3 +246,14 @@ def test_cli_live_rejects_bad_input_clearly(tmp_path):
     for args, message in cases:
         res = CliRunner().invoke(app, ["live", "--out", str(tmp_path / "o"), *map(str, args)])
         assert res.exit_code == 2 and message in res.output and "Traceback" not in res.output, (args, res.output)
+
+
+def test_a_live_run_keeps_a_window_unless_the_back_end_config_sets_one(tmp_path):
+    from egst_graph.live import live_mapper_config
+    from egst_graph.pipeline import mapper_config
+
+    assert live_mapper_config(mapper_config(), LiveConfig()).window == 1800
+    assert live_mapper_config(mapper_config(), LiveConfig(window=300)).window == 300
+    own = tmp_path / "map.yaml"
+    own.write_text("window: 600\n")
+    assert live_mapper_config(mapper_config(own), LiveConfig()).window == 600
