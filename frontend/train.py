@@ -10,6 +10,7 @@ calibrated on the validation worlds (closed loop, as it will run) and ``model.sa
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -27,7 +28,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from egst_graph.config import RingConfig, _Section, load
 from egst_graph.frames import RingGeometry, scan_angles
 from frontend.calibrate import calibrate
-from frontend.checkpoint import load_model, load_training_state, save_model, save_training_state
+from frontend.checkpoint import load_model, load_training_state, model_paths, save_model, save_training_state
 from frontend.data import DataConfig, FrameData, WindowDataset, build_split
 from frontend.inference import DEFAULT_MODEL
 from frontend.losses import LossConfig, pose_loss, scan_loss
@@ -198,6 +199,9 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, data: tuple[F
                  "data": {"train_frames": len(train_data), "val_frames": len(val_data),
                           "train_recordings": len(train_data.meta), "val_recordings": len(val_data.meta),
                           "worlds": list(cfg.data.worlds)}}
+    if cfg.init is not None:  # which weights it started from: the file may be replaced later
+        weights = model_paths(DEFAULT_MODEL if cfg.init == "default" else cfg.init)[0]
+        meta_base["init"] = {"file": str(weights), "sha256": hashlib.sha256(weights.read_bytes()).hexdigest()}
 
     columns = [TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]

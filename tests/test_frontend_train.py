@@ -164,6 +164,7 @@ def test_pose_only_fine_tuning_leaves_the_scan_generator_alone(trained, tmp_path
     assert all(torch.equal(gen_a[k], gen_b[k]) for k in gen_a)
     head_a, head_b = before.pose_head.state_dict(), after.pose_head.state_dict()
     assert any(not torch.equal(head_a[k], head_b[k]) for k in head_a)
+    assert json.loads((tmp_path / "model.json").read_text())["init"]["sha256"]
     with pytest.raises(ValueError, match="its network or ring differs"):
         train(TrainConfig.model_validate({**TINY, "init": str(out / "model"), "model": {**TINY["model"], "d_model": 32}}),
               tmp_path / "other", data=(toy_data([0]), toy_data([7])), progress=False, log=lambda s: None)
