@@ -298,7 +298,7 @@ class Mapper:
         del self._scans[:n], self._points[:n], self._integrated_at[:n]
         self.graph.forget_before(first)
         self._first = first
-        self.loops.refresh(_PoseLookup(self.pose_of))
+        self.loops.refresh(self.trajectory())
         self.loops.thin_before(first, self.cfg.loops.frozen_spacing, self.cfg.loops.frozen_keyframes)
 
     def pose_of(self, i: int) -> np.ndarray:
@@ -452,7 +452,7 @@ class Mapper:
         events.append(f"loop closed {i}->{j}{' (' + why + ')' if why else ''}")
         self._last_loop = j
         self._rebuild_local_map(len(self.stamps) - 1)
-        self.loops.refresh(_PoseLookup(self.pose_of))
+        self.loops.refresh(self.trajectory())
         return True
 
     def _rebuild_local_map(self, k: int) -> None:

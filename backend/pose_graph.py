@@ -92,6 +92,7 @@ class PoseGraph:
         self._estimate = gtsam.Values()  # latest solution (or guesses where not solved yet)
         self._loop_pending = False
         self._indices: list[int] = []
+        self._ascending = True  # every pose added after a smaller one
 
     # ---- building ------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -112,6 +113,7 @@ class PoseGraph:
         self.initial.insert(key(i), p)
         self._new_values.insert(key(i), p)
         self._estimate.insert(key(i), p)
+        self._ascending &= not self._indices or int(i) > self._indices[-1]
         self._indices.append(int(i))
 
     def add_prior(self, i: int, pose: np.ndarray, cov: np.ndarray, kernel: Kernel = "none",
@@ -278,6 +280,8 @@ class PoseGraph:
         """(N, 3) poses in the order they were added. In incremental mode, a full iSAM2 solve."""
         if self.incremental and len(self._indices):
             self._estimate = self._isam.calculateEstimate()
+        if self._ascending:  # added in key order, which is the Values' order: one C++ call
+            return np.asarray(gtsam.utilities.extractPose2(self._estimate)).reshape(-1, 3)
         return np.array([_array(self._estimate.atPose2(key(i))) for i in self._indices]).reshape(-1, 3)
 
     def error(self) -> float:

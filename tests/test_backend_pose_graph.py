@@ -177,3 +177,11 @@ def test_forget_before_keeps_the_estimate_and_bounds_the_graph():
     assert g.forget_before(3) == 0  # already gone: nothing to do
     with pytest.raises(ValueError, match="pose 1000 is not in the graph"):
         g.forget_before(1000)
+
+
+def test_estimate_keeps_the_order_poses_were_added_in():
+    for order in ([0, 1, 2, 3], [3, 1, 0, 2]):
+        g = PoseGraph(incremental=False)
+        for i in order:
+            g.add_pose(i, np.array([float(i), 0.0, 0.1 * i]))
+        assert np.allclose(g.estimate()[:, 0], order)
