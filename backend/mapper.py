@@ -13,7 +13,10 @@ Follow one frame through :meth:`Mapper.step`:
 4. iSAM2 takes the new factors (an indeterminant system is anchored and recorded, not fatal);
 5. the scan goes into the local map and the occupancy grid at the new estimate;
 6. every few frames the local submap is a keyframe for loop closure; a verified loop is a robust
-   factor, after which the local map is rebuilt from the corrected poses.
+   factor, after which the local map is rebuilt from the corrected poses;
+7. with a ``window`` (live runs), the oldest frames leave the graph frozen: their poses kept,
+   their scans in a frozen grid, their factors turned into priors on the frames kept, so memory
+   and per-frame cost stay bounded however long the run.
 
 Offline mapping is the same object driven over the whole recording, then :meth:`Mapper.finish`
 runs batch Levenberg-Marquardt and rebuilds the occupancy grid at the optimised poses.
@@ -290,6 +293,7 @@ class Mapper:
                     self._integrate(*self._to_freeze.popleft(), grid=self._frozen_grid)
 
     def _forget_before(self, first: int) -> None:
+        """Freeze frames ``self._first .. first - 1`` at their current estimates."""
         n = first - self._first
         poses = self.graph.estimate()[:n]
         for pose, (r, c) in zip(poses, self._scans[:n]):
