@@ -1,4 +1,5 @@
-# Fine-tuning of the shipped model's pose head; the scan generator is left as it is:
+# Stage 2 of the shipped model: the pose head of stage 1 (configs/train_default.yaml -> runs/default)
+# fine-tuned, the scan generator left as it is; stage 3 is configs/train_pose_finetune2.yaml:
 #   torchrun --nproc_per_node 2 .venv/bin/egst train --config configs/train_pose_finetune.yaml --out runs/pose-ft
 # Why: the pose head of configs/train_default.yaml shrinks turns (a 12.8 deg turn comes out as
 # 1.6 deg, correlation 0.73): Huber's pull stops growing with the error and the NLL lets a wide
@@ -15,7 +16,7 @@ threads: 1
 device: auto
 motion_noise: [0.04, 0.04, 0.03]   # m, m, rad: the pose head's own errors, as they are fed back to the generator
 rotate: true                       # the ring's 12-fold rotational symmetry
-init: default                      # the shipped model's weights ...
+init: runs/default/model           # stage 1's weights (sha256 6598d8f7c820) ...
 learn: pose                        # ... of which only the pose head learns
 val_windows: 2048
 data:
