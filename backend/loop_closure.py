@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from backend.scan_to_map import LocalMap, Match, ScanMatcher
+from backend.scan_to_map import LocalMap, Match, ScanMatcher, one_per_voxel
 from egst_graph import se2
 
 
@@ -91,9 +91,7 @@ class LoopCloser:
 
     def _thin(self, points: np.ndarray, voxel: float | None = None) -> np.ndarray:
         """One point per voxel: the fractions below then measure wall length, not beam density."""
-        cell = np.floor(points / (voxel or self.voxel_size)).astype(np.int64)
-        _, first = np.unique(cell[:, 0] * 1_000_003 + cell[:, 1], return_index=True)
-        return points[np.sort(first)]
+        return points[np.sort(one_per_voxel(points, voxel or self.voxel_size))]
 
     def add(self, index: int, submap: np.ndarray, pose: np.ndarray) -> None:
         """Remember keyframe ``index`` by its submap points (in its own frame) and its pose."""

@@ -39,7 +39,7 @@ from backend.echo_factor import EchoModel
 from backend.loop_closure import LoopCloser
 from backend.occupancy import OccupancyGrid
 from backend.pose_graph import IndeterminantSystem, PoseGraph
-from backend.scan_to_map import LocalMap, ScanMatcher
+from backend.scan_to_map import LocalMap, ScanMatcher, one_per_voxel
 from egst_graph import se2
 from egst_graph.config import _Section
 from egst_graph.frames import FrontendStep, RingGeometry, has_return, polar_points, scan_angles
@@ -289,8 +289,7 @@ class Mapper:
                 self._forget_before(len(self) - window)
         if self._to_freeze:
             with self.timer.stage("freeze"):
-                for _ in range(min(2, len(self._to_freeze))):
-                    self._integrate(*self._to_freeze.popleft(), grid=self._frozen_grid)
+                self._freeze(2)
 
     def _forget_before(self, first: int) -> None:
         """Freeze frames ``self._first .. first - 1`` at their current estimates."""
@@ -304,6 +303,11 @@ class Mapper:
         self._first = first
         self.loops.refresh(self.trajectory())
         self.loops.thin_before(first, self.cfg.loops.frozen_spacing, self.cfg.loops.frozen_keyframes)
+
+    def _freeze(self, most: int | None = None) -> None:
+        """Integrate up to ``most`` (None: all) of the queued frozen scans into the frozen grid."""
+        for _ in range(len(self._to_freeze) if most is None else min(most, len(self._to_freeze))):
+            self._integrate(*self._to_freeze.popleft(), grid=self._frozen_grid)
 
     def pose_of(self, i: int) -> np.ndarray:
         """The current estimate of frame ``i``: frozen, or in the graph."""
@@ -342,8 +346,7 @@ class Mapper:
         r, c = np.asarray(fs.scan, float), np.asarray(fs.confidence, float)
         ok = has_return(r, self.geometry.max_range) & (c >= s.min_confidence)
         pts = polar_points(r, self.angles, ok)
-        cell = np.floor(pts / s.voxel_size).astype(np.int64)
-        _, first = np.unique(cell[:, 0] * 1_000_003 + cell[:, 1], return_index=True)  # one id per voxel
+        first = one_per_voxel(pts, s.voxel_size)
         return pts[first], c[ok][first]
 
     def _graph_step(self, k: int, fs: FrontendStep, rel: np.ndarray, rel_cov: np.ndarray, pts: np.ndarray,
@@ -489,13 +492,12 @@ class Mapper:
         """The occupancy grid at the current estimate: rebuilt from every frame's scan if any pose
         moved more than ``tol`` since its scan went in (after a loop or the final optimisation).
         With a window, the frozen frames come from the frozen grid and the rest are rebuilt."""
-        poses = self.trajectory()[self._first:]
+        poses = self.trajectory() if self.graph is None else self.graph.estimate()  # frames from self._first
         if not len(poses):
             return self.grid
         moved = np.abs(poses[:, :2] - np.asarray(self._integrated_at)[:, :2]).max() > tol
         if moved or self._grid_first != self._first:
-            while self._to_freeze:
-                self._integrate(*self._to_freeze.popleft(), grid=self._frozen_grid)
+            self._freeze()
             if self._first:
                 self.grid = copy.deepcopy(self._frozen_grid)
             else:

@@ -39,6 +39,13 @@ def planar_xyz(points: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.c_[points, np.zeros(len(points))], dtype=np.float64)
 
 
+def one_per_voxel(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Indices of one point (the first) in each occupied ``voxel`` square of ``points (P, 2)``,
+    in voxel order."""
+    cell = np.floor(points / voxel).astype(np.int64)
+    return np.unique(cell[:, 0] * 1_000_003 + cell[:, 1], return_index=True)[1]
+
+
 def line_covariances(normals: np.ndarray, eps: float = 1e-3) -> np.ndarray:
     """(P, 3, 3) generalized-ICP covariances of planar points lying on lines with unit ``normals
     (P, 2)``: spread 1 along the line, ``eps`` across it and out of the plane (z = 0 is known)."""
