@@ -12,6 +12,7 @@ closure that still slips through is down-weighted instead of bending the whole m
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +22,10 @@ from scipy.spatial import cKDTree
 from backend.scan_to_map import LocalMap, ScanMatcher, one_per_voxel
 from egst_graph import se2
 from egst_graph.config import _Section
+
+# Registration targets kept built (kiss-icp map, KD-tree, normals): a keyframe's submap never
+# changes, and consecutive keyframes verify against the same few old ones
+TARGETS_KEPT = 32
 
 
 class LoopConfig(_Section):
@@ -144,6 +149,7 @@ class LoopCloser:
         self._descriptors: list[np.ndarray] = []  # bool: 600 bytes a keyframe, not 4.8 KB
         self._submaps: list[np.ndarray] = []
         self._positions: list[np.ndarray] = []  # keyframe estimates, for the search radius
+        self._targets: OrderedDict[int, LocalMap] = OrderedDict()  # by keyframe, newest use last
 
     def __len__(self) -> int:
         return len(self._index)
@@ -225,10 +231,7 @@ class LoopCloser:
         """Register the current submap on the old one, from the estimate's guess, then (if that
         fails) from the descriptor's yaw; the first fit that passes every threshold is the loop."""
         cfg, i = self.cfg, self._index[n]
-        target = LocalMap(
-            cfg.voxel_size, 2 * self.max_range + 1.0, self.matcher.cfg.points_per_voxel
-        )
-        target.add(np.zeros(3), self._submaps[n].astype(float))
+        target = self._target(n)
         from_estimate = se2.between(poses[i], poses[index])
         # roll(b, s) matches a: b's sector k sits at a's sector k + s, so a is rotated by -s sectors from b
         yaw = -shift * 2 * np.pi / cfg.sectors
@@ -246,6 +249,20 @@ class LoopCloser:
             ):
                 return Loop(i, index, m.pose, m.cov, m.inlier_fraction, m.rms, dist)
         return None
+
+    def _target(self, n: int) -> LocalMap:
+        """Keyframe ``n``'s submap as a registration target, built on its first use."""
+        i = self._index[n]
+        target = self._targets.pop(i, None)
+        if target is None:
+            target = LocalMap(
+                self.cfg.voxel_size, 2 * self.max_range + 1.0, self.matcher.cfg.points_per_voxel
+            )
+            target.add(np.zeros(3), self._submaps[n].astype(float))
+        self._targets[i] = target
+        if len(self._targets) > TARGETS_KEPT:
+            self._targets.popitem(last=False)
+        return target
 
     def _coverage(self, rel: np.ndarray, submap: np.ndarray, old: np.ndarray) -> float:
         """Fraction of the old submap's points, within range of the new pose, that the new submap

@@ -16,12 +16,20 @@ from typing import Literal
 
 import gtsam
 import numpy as np
+from scipy.special import gammaincinv
 
 Kernel = Literal["none", "huber", "cauchy"]
 # the factor with its dropped poses fixed at the estimate: (estimate, dropped keys) -> factor
 Freezer = Callable[[gtsam.Values, set[int]], gtsam.NonlinearFactor]
 
 _WEAK_PRIOR_SIGMAS = np.array([10.0, 10.0, np.pi])  # anchors a pose without saying where it is
+
+
+def chi2_ppf(p: float, dof: int) -> float:
+    """The chi-square quantile: squared Mahalanobis bound of a ``dof``-dimensional residual at
+    probability ``p``. scipy.stats.chi2.ppf's own formula, so the same bits, without importing
+    scipy.stats (0.9 s of every run's start)."""
+    return float(2.0 * gammaincinv(dof / 2.0, p))
 
 
 class IndeterminantSystem(RuntimeError):

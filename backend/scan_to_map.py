@@ -84,7 +84,7 @@ class Match:
 
 def planar_xyz(points: np.ndarray) -> np.ndarray:
     """``(P, 2)`` planar points as the ``(P, 3)`` float64 array (z = 0) kiss-icp takes."""
-    return np.ascontiguousarray(np.c_[points, np.zeros(len(points))], dtype=np.float64)
+    return np.ascontiguousarray(np.column_stack((points, np.zeros(len(points)))), dtype=np.float64)
 
 
 def one_per_voxel(points: np.ndarray, voxel: float) -> np.ndarray:
@@ -112,7 +112,8 @@ def point_normals(
     if len(cloud) < 2:
         return np.tile([1.0, 0.0], (len(points), 1))
     _, idx = tree.query(points, k=min(neighbours, len(cloud)))
-    nb = cloud[idx] - cloud[idx].mean(1, keepdims=True)
+    nb = cloud[idx]
+    nb = nb - nb.mean(1, keepdims=True)
     sxx, syy, sxy = (
         (nb[..., 0] ** 2).sum(1),
         (nb[..., 1] ** 2).sum(1),
@@ -129,27 +130,36 @@ class LocalMap:
         self._map = VoxelHashMap(
             voxel_size=voxel_size, max_distance=radius, max_points_per_voxel=points_per_voxel
         )
-        self._cache: tuple[np.ndarray, cKDTree] | None = None
+        self._clear_cache()
+
+    def _clear_cache(self) -> None:
+        """The map changed: its points, their tree and their normals are computed again on use."""
+        self._points: np.ndarray | None = None
+        self._tree: cKDTree | None = None
         self._normals: np.ndarray | None = None
 
     def add(self, pose: np.ndarray, local_points: np.ndarray) -> None:
         """Add points seen from ``pose`` and forget those farther than ``radius`` from it."""
         if len(local_points):
             self._map.update(planar_xyz(local_points), se2.to_matrix(pose))
-            self._cache, self._normals = None, None
+            self._clear_cache()
 
     def rebuild(self, scans: list[tuple[np.ndarray, np.ndarray]]) -> None:
         """Start over from (pose, local points) pairs, e.g. after the graph moved the poses."""
         self._map.clear()
         for pose, pts in scans:
             self.add(pose, pts)
-        self._cache, self._normals = None, None
+        self._clear_cache()
 
     def __len__(self) -> int:
         return len(self.points())
 
     def points(self) -> np.ndarray:
-        return self.tree()[0]
+        """(N, 2) the map's points (no tree: the loop keyframe's submap needs only these)."""
+        if self._points is None:
+            empty = self._map.empty()
+            self._points = np.zeros((0, 2)) if empty else self._map.point_cloud()[:, :2].copy()
+        return self._points
 
     def normals(self, idx: np.ndarray) -> np.ndarray:
         """Unit normals of map points ``idx`` (PCA of each point's neighbours), computed on first
@@ -158,8 +168,9 @@ class LocalMap:
         if self._normals is None:
             self._normals = np.full((len(pts), 2), np.nan)
         idx = np.asarray(idx)
-        todo = np.unique(idx[np.isnan(self._normals[idx, 0])])
-        if len(todo):
+        missing = np.isnan(self._normals[idx, 0])
+        if missing.any():  # later polish steps mostly ask for normals they already have
+            todo = np.unique(idx[missing])
             self._normals[todo] = point_normals(pts[todo], pts, tree)
         return self._normals[idx]
 
@@ -169,10 +180,12 @@ class LocalMap:
         return np.asarray(tree.query_ball_point(np.asarray(xy, float), radius), dtype=np.int64)
 
     def tree(self) -> tuple[np.ndarray, cKDTree]:
-        if self._cache is None:
-            pts = self._map.point_cloud()[:, :2] if not self._map.empty() else np.zeros((0, 2))
-            self._cache = (pts, cKDTree(pts))
-        return self._cache
+        """The points and their KD-tree, built once per map change. Unbalanced and not compacted:
+        built in about half the time, and a nearest-neighbour query is exact whatever the tree's
+        shape (the same matches)."""
+        if self._tree is None:
+            self._tree = cKDTree(self.points(), balanced_tree=False, compact_nodes=False)
+        return self.points(), self._tree
 
     @property
     def voxel_map(self) -> VoxelHashMap:
@@ -281,7 +294,7 @@ class ScanMatcher:
         rot = np.array([[c, -s], [s, c]])
         dt = normal @ rot  # d r / d (dx, dy), body-frame (right) perturbation
         dth = np.sum(normal * (np.stack([-p[:, 1], p[:, 0]], axis=1) @ rot.T), axis=1)
-        jac = np.c_[dt, dth]
+        jac = np.column_stack((dt, dth))
         h = (jac * wt[:, None]).T @ jac
         g = (jac * wt[:, None]).T @ r
         n_eff = wt.sum() ** 2 / max(np.sum(wt**2), 1e-12)

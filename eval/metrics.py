@@ -19,7 +19,7 @@ from evo.core import filters
 from evo.core import metrics as evo_metrics
 from evo.core import trajectory as evo_trajectory
 from scipy.spatial import cKDTree
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from egst_graph import se2
 from egst_graph.frames import has_return, polar_points, scan_angles
@@ -430,15 +430,18 @@ class Consistency:
         return dict(self.__dict__)
 
 
+# chi2.ppf(0.95, 3) by scipy.stats' own formula (the same bits) without importing scipy.stats,
+# 0.9 s of every mapping run's start
+NEES_95 = float(2.0 * gammaincinv(1.5, 0.95))
+
+
 def consistency(pred: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> Consistency:
     """Average NEES of relative-pose predictions ``(F, 3)`` with covariances ``(F, 3, 3)``."""
     values = se2.nees(pred, cov, truth)
     values = values[np.isfinite(values)]
     if len(values) == 0:
         return Consistency(float("nan"), float("nan"), 0)
-    return Consistency(
-        float(values.mean()), float(np.mean(values <= chi2.ppf(0.95, 3))), int(len(values))
-    )
+    return Consistency(float(values.mean()), float(np.mean(values <= NEES_95)), int(len(values)))
 
 
 # --------------------------------------------------------------------------------------------

@@ -3,7 +3,13 @@ place that only looks similar."""
 
 import numpy as np
 
-from backend.loop_closure import LoopCloser, LoopConfig, descriptor_distance, polar_descriptor
+from backend.loop_closure import (
+    TARGETS_KEPT,
+    LoopCloser,
+    LoopConfig,
+    descriptor_distance,
+    polar_descriptor,
+)
 from backend.scan_to_map import ScanMatcher, ScanToMapConfig
 from egst_graph import se2
 from egst_graph.frames import scan_angles
@@ -97,3 +103,23 @@ def test_frozen_keyframes_are_thinned_by_area_and_capped():
     ]  # one per 0.5 m; the recent kept
     closer.thin_before(38, spacing=0.5, most=3)
     assert closer._index == [25, 30, 35, 38, 39, 40, 41]
+
+
+def test_a_kept_target_gives_the_same_loop_as_a_fresh_one():
+    """Registration targets are built once per keyframe and reused: verifying twice against the
+    same keyframe gives the same loop, bit for bit, and at most TARGETS_KEPT stay built."""
+    closer = _closer(min_separation=50)
+    first, later = np.array([1.5, 1.5, 0.2]), np.array([1.7, 1.4, 1.1])
+    closer.add(0, _submap(first, L_ROOM), first)
+    poses = {0: first, 100: se2.compose(later, np.array([0.3, -0.25, 0.15]))}
+    submap = _submap(later, L_ROOM, seed=1)
+    fresh = closer.detect(100, submap, poses)
+    target = closer._targets[0]
+    kept = closer.detect(100, submap, poses)
+    assert closer._targets[0] is target
+    assert fresh is not None and kept is not None
+    assert np.array_equal(fresh.rel, kept.rel) and np.array_equal(fresh.cov, kept.cov)
+    for i in range(1, TARGETS_KEPT + 5):
+        closer.add(i, submap, later)
+        closer._target(i)
+    assert len(closer._targets) == TARGETS_KEPT and 0 not in closer._targets

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from backend.pose_graph import PoseGraph, key
+from backend.pose_graph import PoseGraph, chi2_ppf, key
 from egst_graph import se2
 
 SQUARE = np.array([[0, 0, 0], [2, 0, np.pi / 2], [2, 2, np.pi], [0, 2, -np.pi / 2]], float)
@@ -204,3 +204,16 @@ def test_estimate_keeps_the_order_poses_were_added_in():
         for i in order:
             g.add_pose(i, np.array([float(i), 0.0, 0.1 * i]))
         assert np.allclose(g.estimate()[:, 0], order)
+
+
+def test_chi2_ppf_is_scipy_stats_to_the_bit():
+    """The gate thresholds: chi-square quantiles as scipy.stats computes them (table: 11.345 for
+    3 dof at 0.99, 7.815 at 0.95, 6.635 for 1 dof at 0.99)."""
+    from scipy.stats import chi2
+
+    assert chi2_ppf(0.99, 3) == pytest.approx(11.345, abs=1e-3)
+    assert chi2_ppf(0.95, 3) == pytest.approx(7.815, abs=1e-3)
+    assert chi2_ppf(0.99, 1) == pytest.approx(6.635, abs=1e-3)
+    for p in (0.5, 0.9, 0.95, 0.99, 0.999):
+        for dof in (1, 2, 3):
+            assert chi2_ppf(p, dof) == chi2.ppf(p, dof)
