@@ -23,7 +23,7 @@ from egst_graph.frames import (
 )
 from frontend.checkpoint import check_geometry, load_model, model_paths
 from frontend.data import FrameData
-from frontend.model import FrontendNet, ScanOutput
+from frontend.model import BatchOnePlan, FrontendNet, ScanOutput
 from frontend.window import MAX_AGE, MISSING, Window
 
 DEFAULT_MODEL = Path(egst_graph.__file__).resolve().parent / "models" / "default"
@@ -63,6 +63,7 @@ class FrontEnd:
         self.temperature = float(calib.get("temperature", 1.0))
         self.threshold = float(calib.get("confidence_threshold", 0.5))
         self.gain = np.asarray(calib.get("motion_gain", (1.0, 1.0, 1.0)), float)
+        self._plan = BatchOnePlan(self.net)  # the net's weights never change here
         self._window = Window(net.cfg.window + 1, geometry.n_sensors)
         self._prev: ScanOutput | None = None
         self._last_stamp: float | None = None  # of the previous frame; None: no frame yet
@@ -90,9 +91,10 @@ class FrontEnd:
         self._window.push(frame)
         a = self._window.arrays()
         x = [torch.from_numpy(np.asarray(a[k]))[None] for k in ("state", "range", "age", "motion")]
-        out = self.net.step(x[0].long(), *x[1:], self._prev)
-        finite = bool(
-            torch.isfinite(out.cur.hit_logit).all() & torch.isfinite(out.cur.range_logits).all()
+        out = self.net.step(x[0].long(), *x[1:], self._prev, self._plan)
+        # (numpy: a tenth of torch's time for this check here)
+        finite = all(
+            np.isfinite(t.numpy()).all() for t in (out.cur.hit_logit, out.cur.range_logits)
         )
         self._prev = out.cur if finite else None  # None: generated again from the window
         if first:

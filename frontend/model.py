@@ -32,7 +32,7 @@ from torch import nn
 
 from egst_graph.config import _Section
 from egst_graph.frames import SCAN_BEAMS, RingGeometry
-from frontend.window import MAX_AGE, N_STATES
+from frontend.window import ECHO, MAX_AGE, N_STATES
 
 
 class ModelConfig(_Section):
@@ -160,14 +160,19 @@ class ScanOutput:
     hit_logit: torch.Tensor  # (B, 720): "something within range" logit
     range_logits: torch.Tensor  # (B, 720, R): distribution of the range given a hit
     bin_centres: torch.Tensor  # (R,) m
+    probs: torch.Tensor | None = None  # softmax of range_logits where its maker already has it
 
     @property
     def confidence(self) -> torch.Tensor:
         return torch.sigmoid(self.hit_logit)
 
+    def range_probs(self) -> torch.Tensor:
+        """(B, 720, R) the range distribution given a hit."""
+        return torch.softmax(self.range_logits, -1) if self.probs is None else self.probs
+
     def mean_range(self) -> torch.Tensor:
         """Expected range given a hit (differentiable; what the paper's losses see)."""
-        return (torch.softmax(self.range_logits, -1) * self.bin_centres).sum(-1)
+        return (self.range_probs() * self.bin_centres).sum(-1)
 
     def mode_range(self) -> torch.Tensor:
         """The most likely range, refined by the mean over the peak bin and its neighbours.
@@ -175,12 +180,12 @@ class ScanOutput:
         This is the point estimate the scan reports: it stays on one surface where the
         distribution has two (a box in front of a wall), where the mean would fall between them.
         """
-        p = torch.softmax(self.range_logits, -1)
+        p = self.range_probs()
         peak = p.argmax(-1, keepdim=True)
-        idx = torch.arange(p.shape[-1], device=p.device)
-        near = ((idx - peak).abs() <= 1).to(p.dtype)
-        w = p * near
-        return (w * self.bin_centres).sum(-1) / w.sum(-1).clamp_min(1e-12)
+        # The three bins around the peak, zero-padded: an end bin has one neighbour.
+        at = peak + torch.arange(3, device=p.device)
+        w = F.pad(p, (1, 1)).gather(-1, at)
+        return (w * F.pad(self.bin_centres, (1, 1))[at]).sum(-1) / w.sum(-1).clamp_min(1e-12)
 
 
 class ScanGenerator(nn.Module):
@@ -241,8 +246,8 @@ class PoseOutput:
 
     def covariance(self, temperature: float = 1.0) -> torch.Tensor:
         """(B, 3, 3) covariance in metres / radians, scaled by the calibration temperature."""
-        s = torch.diag_embed(self.scale.expand_as(self.mean))
-        return temperature * s @ self.chol @ self.chol.transpose(-1, -2) @ s
+        s = self.scale[:, None] * self.chol  # S L: S L L^T S without the diagonal matrices
+        return temperature * s @ s.transpose(-1, -2)
 
 
 class PoseHead(nn.Module):
@@ -355,9 +360,13 @@ class FrontendNet(nn.Module):
         age: torch.Tensor,
         motion: torch.Tensor,
         prev: ScanOutput | None,
+        plan: BatchOnePlan | None = None,
     ) -> FrontendOutput:
         """Inference: the previous scan is the one generated at the previous step (the same
-        window and motions, so the same numbers), so only the current scan is generated."""
+        window and motions, so the same numbers), so only the current scan is generated.
+        With a ``plan`` (batch 1 only), the same computation through it."""
+        if plan is not None:
+            return plan.step(state, rng, age, motion, prev)
         prev, cur = self.scans(state, rng, age, motion, prev)
         return FrontendOutput(prev, cur, self.pose_head(prev, cur, state, rng, age))
 
@@ -376,6 +385,224 @@ class FrontendNet(nn.Module):
         if prev is None:
             prev = self.generator(state[:, :k], rng[:, :k], age[:, :k], motion[:, : k - 2])
         return prev, cur
+
+
+# ---------------------------------------------------------------------------------------------
+# Batch-1 inference
+
+
+Affine = tuple[torch.Tensor, torch.Tensor]  # (bias, weight transposed): x -> addmm(b, x, w)
+
+
+def _affine(m: nn.Linear | nn.Conv1d, rows: slice | torch.Tensor = slice(None)) -> Affine:
+    """A layer's output ``rows`` as an :data:`Affine` (a convolution's over its unfolded input:
+    in channels x taps)."""
+    return m.bias.detach()[rows], m.weight.detach().flatten(1)[rows].T.contiguous()
+
+
+def _norm(m: nn.LayerNorm) -> tuple:
+    return m.normalized_shape, m.weight.detach(), m.bias.detach(), m.eps
+
+
+def _conv(m: nn.Conv1d) -> tuple:
+    """A circular 1-D convolution as (:data:`Affine`, taps, padding, stride)."""
+    if m.padding_mode != "circular" or not 0 < m.padding[0] < m.kernel_size[0]:
+        raise ValueError(f"{m}: the batch-1 path needs circular padding inside the kernel")
+    return _affine(m), m.kernel_size[0], m.padding[0], m.stride[0]
+
+
+def _circular_conv(x: torch.Tensor, a: Affine, taps: int, pad: int, stride: int) -> torch.Tensor:
+    """Conv1d with circular padding on ``x (L, C)`` (positions first): one matmul over the
+    unfolded windows. Returns ``(L_out, C_out)``."""
+    x = torch.cat([x[-pad:], x, x[:pad]])
+    return torch.addmm(a[0], x.unfold(0, taps, stride).reshape(-1, a[1].shape[0]), a[1])
+
+
+def _heads(x: torch.Tensor, n: int, heads: int) -> torch.Tensor:
+    """``(L, n * d)`` packed projections -> ``(n, heads, L, d / heads)``."""
+    return x.view(x.shape[0], n, heads, -1).permute(1, 2, 0, 3)
+
+
+def _attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Attention of queries already scaled by 1 / sqrt(dh), ``(heads, L, dh)`` each, merged
+    back to ``(L, heads * dh)``."""
+    x = torch.softmax(q @ k.transpose(1, 2), -1) @ v
+    return x.transpose(0, 1).reshape(x.shape[1], -1)
+
+
+def _attention(m: nn.MultiheadAttention) -> tuple[Affine, Affine]:
+    """Packed in-projection (queries times 1 / sqrt(dh), as attention scales them) and out."""
+    w, b = m.in_proj_weight.detach(), m.in_proj_bias.detach()
+    scale = torch.ones(len(w), 1)
+    scale[: m.embed_dim] = 1.0 / math.sqrt(m.head_dim)
+    return (b * scale[:, 0], (w * scale).T.contiguous()), _affine(m.out_proj)
+
+
+class BatchOnePlan:
+    """:meth:`FrontendNet.step` for one window at inference, in few tensor ops.
+
+    The network is small (about 12 M multiply-adds a frame): at batch 1, op overhead weighs as
+    much as arithmetic. This computes the same functions in fewer ops, for the same outputs to
+    float32 round-off: token features in numpy; attention as two matmuls and a softmax with
+    the queries' scale in their projection; the first decoder layer's queries (constant)
+    projected once; each linear layer one ``addmm`` on a transposed weight; each circular
+    convolution one matmul over unfolded windows (positions first, so the pose MLP's first
+    weights are reordered instead of the features); the scan head's hit and range outputs
+    apart (contiguous); the previous frame's pose-head channels kept from the step that made
+    them. It reads the net's weights once: build a new plan after changing them.
+    """
+
+    def __init__(self, net: FrontendNet) -> None:
+        g, head, cfg = net.generator, net.pose_head, net.cfg
+        self.k, self.heads, self.max_range = cfg.window, cfg.heads, g.max_range
+        self.mounts = g.mounts.double().numpy()
+        self.mounts_xy = self.mounts[:, :2].T / self.max_range
+        self.onehot = np.eye(N_STATES)
+        self.lag = (self.k - 1 - np.arange(self.k)) / self.k
+        self.embed, d = _affine(g.embed), cfg.d_model
+        if any(e.activation is not F.gelu or not e.norm_first for e in g.encoder.layers):
+            raise ValueError("the batch-1 path needs pre-norm GELU encoder layers")
+        self.encoder = [
+            (_norm(e.norm1), *_attention(e.self_attn), _norm(e.norm2))
+            + (_affine(e.linear1), _affine(e.linear2))
+            for e in g.encoder.layers
+        ]
+        self.decoder = []
+        for blk in g.decoder:
+            (b, w), out = _attention(blk.attn)
+            self.decoder.append(
+                (_norm(blk.norm_q), (b[:d], w[:, :d]), _norm(blk.norm_kv), (b[d:], w[:, d:]))
+                + (out, _norm(blk.norm_mlp), _affine(blk.mlp[0]), _affine(blk.mlp[2]))
+            )
+        with torch.no_grad():  # the first layer's queries do not depend on the window
+            self.query = g.query_embed(g.query_fourier)
+            norm_q, (bq, wq) = self.decoder[0][:2]
+            self.query_heads = _heads(
+                torch.addmm(bq, F.layer_norm(self.query, *norm_q), wq), 1, self.heads
+            )[0]
+        self.smooth = _conv(g.smooth)
+        rows = torch.arange(g.head.out_features).view(cfg.beams_per_query, -1)
+        self.norm_out, self.hit, self.range = (
+            _norm(g.norm_out),
+            _affine(g.head, rows[:, 0]),
+            _affine(g.head, rows[:, 1:].flatten()),
+        )
+        self.bin_centres = g.bin_centres
+        self.pool = head.SCAN_POOL
+        self.cnn = [_conv(m) for m in head.cnn if isinstance(m, nn.Conv1d)]
+        self.scale, self.scale_np = head.scale, head.scale.numpy()
+        self.tril = head.tril.numpy()
+        (b1, w1), self.mlp = _affine(head.mlp[0]), [_affine(head.mlp[2]), _affine(head.mlp[4])]
+        c_out = self.cnn[-1][0][0].shape[0]
+        w, n = cfg.window + 1, len(self.mounts)
+        n_cnn = len(w1) - w * n * (N_STATES + 2) - (w - 1) * n * 2  # see PoseHead
+        # The CNN's output comes positions first here, channels first in PoseHead.
+        cnn_rows = w1[:n_cnn].reshape(c_out, n_cnn // c_out, -1).transpose(0, 1)
+        self.mlp_in = (b1, torch.cat([cnn_rows.flatten(0, 1), w1[n_cnn:]]))
+        self._last: tuple[ScanOutput, torch.Tensor] | None = None  # a scan and its channels
+
+    def frame_poses(self, motion: np.ndarray) -> np.ndarray:
+        """:func:`frame_poses` of one window, ``(k, 3)``: back from the predicted current pose
+        (the last known motion again), one frame at a time, in scalars (k is small)."""
+        poses = np.zeros((self.k, 3))
+        x = y = t = 0.0
+        for i, (mx, my, mt) in zip(
+            range(self.k - 2, -1, -1), [motion[-1] if len(motion) else (0, 0, 0), *motion[::-1]]
+        ):
+            c, s = math.cos(mt), math.sin(mt)
+            ix, iy = -c * mx - s * my, s * mx - c * my  # the motion's inverse, composed on
+            c, s = math.cos(t), math.sin(t)
+            x, y, t = x + c * ix - s * iy, y + s * ix + c * iy, t - mt
+            poses[i] = x, y, t
+        return poses
+
+    def features(self, state: np.ndarray, rng: np.ndarray, age: np.ndarray, motion: np.ndarray):
+        """:func:`reading_features` of one window: ``(k, N)`` arrays, ``motion (k - 2, 3)``."""
+        k, n = state.shape
+        pose = self.frame_poses(motion)
+        c, s = np.cos(pose[:, 2:]), np.sin(pose[:, 2:])
+        mx, my = self.mounts_xy  # (N,) each, over max_range like every position here
+        sx = pose[:, :1] / self.max_range + c * mx - s * my
+        sy = pose[:, 1:2] / self.max_range + s * mx + c * my
+        yaw = pose[:, 2:] + self.mounts[:, 2]
+        cos, sin = np.cos(yaw), np.sin(yaw)
+        r, echo = rng / self.max_range, state == ECHO
+        f = np.empty((k, n, N_FEATURES))
+        f[..., 0], f[..., 1], f[..., 2], f[..., 3] = sx, sy, cos, sin
+        f[..., 4 : 4 + N_STATES] = self.onehot[state]
+        f[..., 9] = r
+        f[..., 10], f[..., 11] = (sx + r * cos) * echo, (sy + r * sin) * echo
+        f[..., 12] = age / MAX_AGE
+        f[..., 13] = self.lag[:, None]
+        return torch.from_numpy(f.reshape(k * n, N_FEATURES).astype(np.float32))
+
+    def scan(self, state, rng, age, motion) -> ScanOutput:
+        """:class:`ScanGenerator` on one window (numpy, as :meth:`features`)."""
+        x = torch.addmm(self.embed[0], self.features(state, rng, age, motion), self.embed[1])
+        for norm1, qkv, out, norm2, ff1, ff2 in self.encoder:
+            qkv = torch.addmm(qkv[0], F.layer_norm(x, *norm1), qkv[1])
+            x = x + torch.addmm(out[0], _attend(*_heads(qkv, 3, self.heads)), out[1])
+            h = F.gelu(torch.addmm(ff1[0], F.layer_norm(x, *norm2), ff1[1]))
+            x = x + torch.addmm(ff2[0], h, ff2[1])
+        q = self.query
+        for i, (norm_q, proj_q, norm_kv, proj_kv, out, norm_mlp, mlp1, mlp2) in enumerate(
+            self.decoder
+        ):
+            kv = torch.addmm(proj_kv[0], F.layer_norm(x, *norm_kv), proj_kv[1])
+            if i == 0:
+                qh = self.query_heads
+            else:
+                qh = _heads(
+                    torch.addmm(proj_q[0], F.layer_norm(q, *norm_q), proj_q[1]), 1, self.heads
+                )[0]
+            q = q + torch.addmm(out[0], _attend(qh, *_heads(kv, 2, self.heads)), out[1])
+            h = F.gelu(torch.addmm(mlp1[0], F.layer_norm(q, *norm_mlp), mlp1[1]))
+            q = q + torch.addmm(mlp2[0], h, mlp2[1])
+        q = q + _circular_conv(q, *self.smooth)
+        q = F.layer_norm(q, *self.norm_out)
+        hit = torch.addmm(self.hit[0], q, self.hit[1]).view(1, SCAN_BEAMS)
+        logits = torch.addmm(self.range[0], q, self.range[1]).view(1, SCAN_BEAMS, -1)
+        return ScanOutput(hit, logits, self.bin_centres, torch.softmax(logits, -1))
+
+    def channels(self, scan: ScanOutput) -> torch.Tensor:
+        """The pose head's ``(2, 180)`` input channels of one scan: range and confidence."""
+        if self._last is not None and self._last[0] is scan:
+            return self._last[1]
+        mean = torch.matmul(scan.range_probs()[0], self.bin_centres)
+        both = torch.stack([mean / self.max_range, scan.confidence[0]])
+        return F.avg_pool1d(both, self.pool)
+
+    def step(self, state, rng, age, motion, prev: ScanOutput | None) -> FrontendOutput:
+        """:meth:`FrontendNet.step` on batch-1 tensors."""
+        if state.shape[0] != 1:
+            raise ValueError(f"the batch-1 path got a batch of {state.shape[0]}")
+        state, rng, age, motion = (t[0].numpy() for t in (state, rng, age, motion))
+        k = self.k
+        cur = self.scan(state[1:], rng[1:], age[1:], motion[1:])
+        if prev is None:
+            prev = self.scan(state[:k], rng[:k], age[:k], motion[: k - 2])
+        channels = self.channels(cur)
+        x = torch.cat([self.channels(prev), channels]).T
+        self._last = (cur, channels)
+        for conv in self.cnn:
+            x = F.gelu(_circular_conv(x, *conv))
+        # The raw window and each sensor's echo change, as PoseHead computes them.
+        onehot = np.eye(N_STATES, dtype=np.float32)[state]
+        window = np.concatenate(
+            [onehot, (rng / self.max_range)[..., None], (age / MAX_AGE)[..., None]], -1
+        )
+        both = onehot[1:, :, 0] * onehot[:-1, :, 0]
+        change = np.clip(both * (rng[1:] - rng[:-1]) / self.scale_np[0], -3.0, 3.0)
+        raw = np.concatenate([window.ravel(), np.stack([change, both], -1).ravel()])
+        h = torch.cat([x.flatten(), torch.from_numpy(raw)])[None]
+        for i, (b, w) in enumerate([self.mlp_in, *self.mlp]):
+            h = torch.addmm(b, h, w) if i == len(self.mlp) else F.gelu(torch.addmm(b, h, w))
+        out = h[0].numpy()
+        chol = np.zeros((1, 3, 3), np.float32)
+        chol[0, [0, 1, 2], [0, 1, 2]] = np.exp(np.clip(out[3:6], -7.0, 3.0))
+        chol[0, self.tril[0], self.tril[1]] = out[6:9]
+        mean = torch.from_numpy(out[None, :3] * self.scale_np)
+        return FrontendOutput(prev, cur, PoseOutput(mean, torch.from_numpy(chol), self.scale))
 
 
 def paper_pose_form(rel_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

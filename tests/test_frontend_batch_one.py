@@ -1,0 +1,103 @@
+"""The batch-1 inference path (BatchOnePlan) computes what FrontendNet.step computes."""
+
+import numpy as np
+import pytest
+import torch
+
+from egst_graph.config import RingConfig
+from egst_graph.frames import RingGeometry
+from frontend.inference import FrontEnd
+from frontend.model import BatchOnePlan, FrontendNet, PoseOutput, ScanOutput, frame_poses
+from frontend.synthetic import toy_recording
+from frontend.window import MAX_AGE, N_STATES
+
+RING = RingGeometry.from_config(RingConfig())
+
+
+@pytest.fixture
+def one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def random_window(rng: np.random.Generator, k: int, n: int) -> list[torch.Tensor]:
+    """A (K+1)-frame batch-1 window with every state, echo ranges and ages, and motions."""
+    state = rng.integers(0, N_STATES, (1, k + 1, n))
+    ranges = np.where(state == 0, rng.uniform(0.5, 5.0, state.shape), 0.0)
+    age = rng.uniform(0.0, MAX_AGE, state.shape)
+    motion = rng.normal(0.0, [0.1, 0.05, 0.2], (1, k - 1, 3))
+    return [torch.from_numpy(state)] + [
+        torch.from_numpy(a.astype(np.float32)) for a in (ranges, age, motion)
+    ]
+
+
+def assert_same_step(a, b, atol: float) -> None:
+    for sa, sb in ((a.prev, b.prev), (a.cur, b.cur)):
+        assert torch.allclose(sa.hit_logit, sb.hit_logit, atol=atol)
+        assert torch.allclose(sa.range_logits, sb.range_logits, atol=atol)
+        assert torch.allclose(sa.mode_range(), sb.mode_range(), atol=atol)
+    assert torch.allclose(a.pose.mean, b.pose.mean, atol=atol)
+    assert torch.allclose(a.pose.chol, b.pose.chol, atol=atol)
+    assert torch.allclose(a.pose.covariance(1.3), b.pose.covariance(1.3), atol=atol)
+
+
+@pytest.mark.parametrize("k", [2, 3, 5])
+def test_the_plan_steps_like_the_network(tiny_model_config, k, one_thread):
+    torch.manual_seed(k)
+    cfg = tiny_model_config.model_copy(update={"window": k})
+    net = FrontendNet(cfg, RING).eval()
+    plan, rng = BatchOnePlan(net), np.random.default_rng(k)
+    with torch.inference_mode():
+        # No previous scan (generated from the window), then the one the plan kept.
+        x = random_window(rng, k, 12)
+        ref, fast = net.step(*x, None), net.step(*x, None, plan)
+        assert_same_step(fast, ref, atol=1e-5)
+        x = random_window(rng, k, 12)
+        assert_same_step(net.step(*x, fast.cur, plan), net.step(*x, ref.cur), atol=1e-5)
+
+
+@pytest.mark.parametrize("k", [2, 3, 4, 6])
+def test_the_plans_frame_poses_are_the_networks(tiny_model_config, k):
+    motion = np.random.default_rng(k).normal(0.0, [0.3, 0.2, 0.5], (k - 2, 3))
+    plan = BatchOnePlan(FrontendNet(tiny_model_config.model_copy(update={"window": k}), RING))
+    ref = frame_poses(torch.from_numpy(motion)[None], k)[0].numpy()
+    assert np.allclose(plan.frame_poses(motion), ref, atol=1e-12)
+
+
+def test_the_shipped_front_end_answers_as_without_the_plan(one_thread):
+    frames = toy_recording(4, 8.0)[0].frames()
+    fast, ref = FrontEnd.load(None), FrontEnd.load(None)
+    ref._plan = None  # FrontendNet.step's own path
+    for frame in frames:
+        a, b = fast.step(frame), ref.step(frame)
+        assert np.array_equal(np.isinf(a.scan), np.isinf(b.scan))
+        fin = np.isfinite(a.scan)
+        assert np.abs(a.scan[fin] - b.scan[fin]).max() < 1e-4
+        assert np.abs(a.confidence - b.confidence).max() < 1e-5
+        assert np.abs(a.rel_pose - b.rel_pose).max() < 1e-6
+        assert np.abs(a.rel_cov - b.rel_cov).max() < 1e-7
+        assert a.events == b.events
+
+
+@pytest.mark.parametrize("peak", [0, 7, 49])
+def test_the_mode_is_the_mean_over_the_peak_and_its_neighbours(peak):
+    centres = torch.arange(50, dtype=torch.float32) * 0.1 + 0.05
+    p = torch.full((50,), 1e-4)
+    p[peak], near = 0.5, [b for b in (peak - 1, peak + 1) if 0 <= b < 50]
+    for b, w in zip(near, (0.2, 0.1)):
+        p[b] = w
+    out = ScanOutput(torch.zeros(1, 1), p.log()[None, None], centres)
+    bins = [peak, *near]
+    expected = sum(float(p[b] * centres[b]) for b in bins) / sum(float(p[b]) for b in bins)
+    assert out.mode_range().item() == pytest.approx(expected, rel=1e-5)
+
+
+def test_the_covariance_is_s_l_lt_s():
+    chol = torch.tensor([[[2.0, 0.0, 0.0], [1.0, 3.0, 0.0], [-1.0, 0.5, 0.25]]])
+    scale = torch.tensor([0.1, 0.2, 0.5])
+    s = torch.diag(scale)
+    expected = 2.0 * s @ chol[0] @ chol[0].T @ s
+    cov = PoseOutput(torch.zeros(1, 3), chol, scale).covariance(2.0)
+    assert torch.allclose(cov[0], expected, atol=1e-7)
