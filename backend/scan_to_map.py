@@ -21,8 +21,13 @@ from kiss_icp.registration import Registration
 from pydantic import Field
 from scipy.spatial import cKDTree
 
+from backend.point_grid import PointGrid
 from egst_graph import se2
 from egst_graph.config import _Section
+
+# buckets of the nearest-neighbour grid, in voxels: at the default 0.1 m voxels and 0.5 m
+# correspondence distance a match reads the 3 x 3 buckets around it
+GRID_VOXELS = 5
 
 
 class ScanToMapConfig(_Section):
@@ -104,14 +109,19 @@ def line_covariances(normals: np.ndarray, eps: float = 1e-3) -> np.ndarray:
     return outer(along) + eps * (outer(across) + outer(up))
 
 
-def point_normals(
-    points: np.ndarray, cloud: np.ndarray, tree: cKDTree, neighbours: int = 6
-) -> np.ndarray:
+NEIGHBOURS = 6  # points in each normal's PCA
+
+
+def point_normals(points: np.ndarray, cloud: np.ndarray, tree: cKDTree) -> np.ndarray:
     """(P, 2) unit normals at ``points`` of the 2-D point set ``cloud`` (with its ``tree``), by PCA
     of each point's neighbours in the cloud (closed form)."""
     if len(cloud) < 2:
         return np.tile([1.0, 0.0], (len(points), 1))
-    _, idx = tree.query(points, k=min(neighbours, len(cloud)))
+    return pca_normals(cloud, tree.query(points, k=min(NEIGHBOURS, len(cloud)))[1])
+
+
+def pca_normals(cloud: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """(P, 2) unit normals across the lines through the points ``cloud[idx] (P, K, 2)``."""
     nb = cloud[idx]
     nb = nb - nb.mean(1, keepdims=True)
     sxx, syy, sxy = (
@@ -127,6 +137,7 @@ class LocalMap:
     """World-frame end points near the robot in a kiss-icp voxel hash map."""
 
     def __init__(self, voxel_size: float, radius: float, points_per_voxel: int) -> None:
+        self.voxel_size = voxel_size
         self._map = VoxelHashMap(
             voxel_size=voxel_size, max_distance=radius, max_points_per_voxel=points_per_voxel
         )
@@ -136,6 +147,7 @@ class LocalMap:
         """The map changed: its points, their tree and their normals are computed again on use."""
         self._points: np.ndarray | None = None
         self._tree: cKDTree | None = None
+        self._grid: PointGrid | None = None
         self._normals: np.ndarray | None = None
 
     def add(self, pose: np.ndarray, local_points: np.ndarray) -> None:
@@ -164,15 +176,23 @@ class LocalMap:
     def normals(self, idx: np.ndarray) -> np.ndarray:
         """Unit normals of map points ``idx`` (PCA of each point's neighbours), computed on first
         use: a frame needs those near the robot, not the whole map's."""
-        pts, tree = self.tree()
+        pts = self.points()
         if self._normals is None:
             self._normals = np.full((len(pts), 2), np.nan)
         idx = np.asarray(idx)
         missing = np.isnan(self._normals[idx, 0])
         if missing.any():  # later polish steps mostly ask for normals they already have
             todo = np.unique(idx[missing])
-            self._normals[todo] = point_normals(pts[todo], pts, tree)
+            if len(pts) < 2:
+                self._normals[todo] = [1.0, 0.0]
+            else:
+                near = self.grid().knn(pts[todo], min(NEIGHBOURS, len(pts)))
+                self._normals[todo] = pca_normals(pts, near)
         return self._normals[idx]
+
+    def nearest(self, xy: np.ndarray, bound: float) -> np.ndarray:
+        """(P,) index of the map point nearest each of ``xy (P, 2)`` closer than ``bound``, or -1."""
+        return self.grid().nearest(xy, bound)
 
     def near(self, xy: np.ndarray, radius: float) -> np.ndarray:
         """Indices of the map points within ``radius`` of ``xy``."""
@@ -186,6 +206,12 @@ class LocalMap:
         if self._tree is None:
             self._tree = cKDTree(self.points(), balanced_tree=False, compact_nodes=False)
         return self.points(), self._tree
+
+    def grid(self) -> PointGrid:
+        """The points in buckets of ``GRID_VOXELS`` voxels, built once per map change."""
+        if self._grid is None:
+            self._grid = PointGrid(self.points(), GRID_VOXELS * self.voxel_size)
+        return self._grid
 
     @property
     def voxel_map(self) -> VoxelHashMap:
@@ -279,10 +305,10 @@ class ScanMatcher:
         point's normal); returns (H, g, sigma^2, inliers) or None when too few points match.
         """
         cfg = self.cfg
-        map_pts, tree = local_map.tree()
+        map_pts = local_map.points()
         world = se2.transform_points(pose, pts)
-        dist, idx = tree.query(world, k=1, distance_upper_bound=cfg.max_correspondence)
-        ok = np.isfinite(dist)
+        idx = local_map.nearest(world, cfg.max_correspondence)
+        ok = idx >= 0
         if ok.sum() < cfg.min_points:
             return None
         p, normal = pts[ok], local_map.normals(idx[ok])
