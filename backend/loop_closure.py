@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydantic import Field
-from scipy.spatial import cKDTree
 
+from backend.point_grid import PointGrid
 from backend.scan_to_map import LocalMap, ScanMatcher, one_per_voxel
 from egst_graph import se2
 from egst_graph.config import _Section
@@ -271,5 +271,5 @@ class LoopCloser:
         reach = np.linalg.norm(old - rel[:2], axis=1) <= self.max_range - 0.5
         if reach.sum() == 0:
             return 0.0
-        d, _ = cKDTree(here).query(old[reach], distance_upper_bound=2 * self.cfg.voxel_size)
-        return float(np.mean(np.isfinite(d)))
+        bound = 2 * self.cfg.voxel_size
+        return float(np.mean(PointGrid(here, bound).nearest(old[reach], bound) >= 0))
