@@ -100,16 +100,13 @@ class FrontEnd:
         if first:
             rel, cov = np.zeros(3), FIRST_FRAME_COV.copy()
         else:
-            rel = self.gain * out.pose.mean[0].double().numpy()
-            cov = (
-                np.outer(self.gain, self.gain)
-                * out.pose.covariance(self.temperature)[0].double().numpy()
-            )
+            rel = self.gain * out.pose.mean[0].numpy()
+            cov = np.outer(self.gain, self.gain) * out.pose.covariance(self.temperature)[0].numpy()
         step = check_step(
             FrontendStep(
                 frame,
-                scan_ranges(out.cur, self.threshold)[0].double().numpy(),
-                out.cur.confidence[0].double().numpy(),
+                scan_ranges(out.cur, self.threshold)[0].numpy().astype(float),
+                out.cur.confidence[0].numpy().astype(float),
                 rel,
                 cov,
                 tuple(events),

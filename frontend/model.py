@@ -404,18 +404,23 @@ def _norm(m: nn.LayerNorm) -> tuple:
     return m.normalized_shape, m.weight.detach(), m.bias.detach(), m.eps
 
 
-def _conv(m: nn.Conv1d) -> tuple:
-    """A circular 1-D convolution as (:data:`Affine`, taps, padding, stride)."""
-    if m.padding_mode != "circular" or not 0 < m.padding[0] < m.kernel_size[0]:
-        raise ValueError(f"{m}: the batch-1 path needs circular padding inside the kernel")
-    return _affine(m), m.kernel_size[0], m.padding[0], m.stride[0]
+def _conv(m: nn.Conv1d, length: int) -> tuple[Affine, torch.Tensor]:
+    """A circular 1-D convolution over ``length`` positions as (:data:`Affine` over its input
+    windows, taps x in channels; the input rows of every window, flat)."""
+    taps, pad, stride = m.kernel_size[0], m.padding[0], m.stride[0]
+    if m.padding_mode != "circular":
+        raise ValueError(f"{m}: the batch-1 path needs circular padding")
+    starts = torch.arange((length + 2 * pad - taps) // stride + 1) * stride - pad
+    rows = (starts[:, None] + torch.arange(taps)) % length
+    w = m.weight.detach().transpose(1, 2).flatten(1)
+    return (m.bias.detach(), w.T.contiguous()), rows.flatten()
 
 
-def _circular_conv(x: torch.Tensor, a: Affine, taps: int, pad: int, stride: int) -> torch.Tensor:
+def _circular_conv(x: torch.Tensor, conv: tuple[Affine, torch.Tensor]) -> torch.Tensor:
     """Conv1d with circular padding on ``x (L, C)`` (positions first): one matmul over the
-    unfolded windows. Returns ``(L_out, C_out)``."""
-    x = torch.cat([x[-pad:], x, x[:pad]])
-    return torch.addmm(a[0], x.unfold(0, taps, stride).reshape(-1, a[1].shape[0]), a[1])
+    windows gathered as rows. Returns ``(L_out, C_out)``."""
+    (b, w), rows = conv
+    return torch.addmm(b, x.index_select(0, rows).view(-1, len(w)), w)
 
 
 def _heads(x: torch.Tensor, n: int, heads: int) -> torch.Tensor:
@@ -480,7 +485,7 @@ class BatchOnePlan:
             self.query_heads = _heads(
                 torch.addmm(bq, F.layer_norm(self.query, *norm_q), wq), 1, self.heads
             )[0]
-        self.smooth = _conv(g.smooth)
+        self.smooth = _conv(g.smooth, SCAN_BEAMS // cfg.beams_per_query)
         rows = torch.arange(g.head.out_features).view(cfg.beams_per_query, -1)
         self.norm_out, self.hit, self.range = (
             _norm(g.norm_out),
@@ -489,11 +494,15 @@ class BatchOnePlan:
         )
         self.bin_centres = g.bin_centres
         self.pool = head.SCAN_POOL
-        self.cnn = [_conv(m) for m in head.cnn if isinstance(m, nn.Conv1d)]
+        self.cnn, length = [], SCAN_BEAMS // self.pool
+        for m in head.cnn:
+            if isinstance(m, nn.Conv1d):
+                self.cnn.append(_conv(m, length))
+                length = len(self.cnn[-1][1]) // m.kernel_size[0]
         self.scale, self.scale_np = head.scale, head.scale.numpy()
-        self.tril = head.tril.numpy()
+        self.tril = (head.tril[0] * 3 + head.tril[1]).numpy()  # in a flat 3 x 3
         (b1, w1), self.mlp = _affine(head.mlp[0]), [_affine(head.mlp[2]), _affine(head.mlp[4])]
-        c_out = self.cnn[-1][0][0].shape[0]
+        c_out = len(self.cnn[-1][0][0])
         w, n = cfg.window + 1, len(self.mounts)
         n_cnn = len(w1) - w * n * (N_STATES + 2) - (w - 1) * n * 2  # see PoseHead
         # The CNN's output comes positions first here, channels first in PoseHead.
@@ -558,19 +567,20 @@ class BatchOnePlan:
             q = q + torch.addmm(out[0], _attend(qh, *_heads(kv, 2, self.heads)), out[1])
             h = F.gelu(torch.addmm(mlp1[0], F.layer_norm(q, *norm_mlp), mlp1[1]))
             q = q + torch.addmm(mlp2[0], h, mlp2[1])
-        q = q + _circular_conv(q, *self.smooth)
+        q = q + _circular_conv(q, self.smooth)
         q = F.layer_norm(q, *self.norm_out)
         hit = torch.addmm(self.hit[0], q, self.hit[1]).view(1, SCAN_BEAMS)
         logits = torch.addmm(self.range[0], q, self.range[1]).view(1, SCAN_BEAMS, -1)
         return ScanOutput(hit, logits, self.bin_centres, torch.softmax(logits, -1))
 
     def channels(self, scan: ScanOutput) -> torch.Tensor:
-        """The pose head's ``(2, 180)`` input channels of one scan: range and confidence."""
+        """The pose head's input channels of one scan, positions first: ``(180, 2)`` range and
+        confidence."""
         if self._last is not None and self._last[0] is scan:
             return self._last[1]
         mean = torch.matmul(scan.range_probs()[0], self.bin_centres)
-        both = torch.stack([mean / self.max_range, scan.confidence[0]])
-        return F.avg_pool1d(both, self.pool)
+        both = torch.stack([mean / self.max_range, scan.confidence[0]], 1)
+        return both.view(-1, self.pool, 2).mean(1)
 
     def step(self, state, rng, age, motion, prev: ScanOutput | None) -> FrontendOutput:
         """:meth:`FrontendNet.step` on batch-1 tensors."""
@@ -582,27 +592,37 @@ class BatchOnePlan:
         if prev is None:
             prev = self.scan(state[:k], rng[:k], age[:k], motion[: k - 2])
         channels = self.channels(cur)
-        x = torch.cat([self.channels(prev), channels]).T
+        x = torch.cat([self.channels(prev), channels], 1)
         self._last = (cur, channels)
         for conv in self.cnn:
-            x = F.gelu(_circular_conv(x, *conv))
-        # The raw window and each sensor's echo change, as PoseHead computes them.
-        onehot = np.eye(N_STATES, dtype=np.float32)[state]
-        window = np.concatenate(
-            [onehot, (rng / self.max_range)[..., None], (age / MAX_AGE)[..., None]], -1
-        )
-        both = onehot[1:, :, 0] * onehot[:-1, :, 0]
-        change = np.clip(both * (rng[1:] - rng[:-1]) / self.scale_np[0], -3.0, 3.0)
-        raw = np.concatenate([window.ravel(), np.stack([change, both], -1).ravel()])
-        h = torch.cat([x.flatten(), torch.from_numpy(raw)])[None]
+            x = F.gelu(_circular_conv(x, conv))
+        h = torch.cat([x.flatten(), torch.from_numpy(self.raw_window(state, rng, age))])[None]
         for i, (b, w) in enumerate([self.mlp_in, *self.mlp]):
             h = torch.addmm(b, h, w) if i == len(self.mlp) else F.gelu(torch.addmm(b, h, w))
         out = h[0].numpy()
-        chol = np.zeros((1, 3, 3), np.float32)
-        chol[0, [0, 1, 2], [0, 1, 2]] = np.exp(np.clip(out[3:6], -7.0, 3.0))
-        chol[0, self.tril[0], self.tril[1]] = out[6:9]
+        chol = np.zeros(9, np.float32)  # 3 x 3, flat
+        chol[::4] = np.exp(np.clip(out[3:6], -7.0, 3.0))
+        chol[self.tril] = out[6:9]
         mean = torch.from_numpy(out[None, :3] * self.scale_np)
-        return FrontendOutput(prev, cur, PoseOutput(mean, torch.from_numpy(chol), self.scale))
+        chol = torch.from_numpy(chol.reshape(1, 3, 3))
+        return FrontendOutput(prev, cur, PoseOutput(mean, chol, self.scale))
+
+    def raw_window(self, state: np.ndarray, rng: np.ndarray, age: np.ndarray) -> np.ndarray:
+        """The pose MLP's inputs beside the CNN, as :class:`PoseHead` computes them from the
+        ``(K+1, N)`` window: per reading its one-hot state, range and age, then per sensor and
+        frame the echo change and whether both frames had an echo."""
+        w, n = state.shape
+        raw = np.empty(w * n * (N_STATES + 2) + (w - 1) * n * 2, np.float32)
+        window = raw[: w * n * (N_STATES + 2)].reshape(w, n, N_STATES + 2)
+        window[..., :N_STATES] = self.onehot[state]
+        window[..., N_STATES] = rng / self.max_range
+        window[..., N_STATES + 1] = age / MAX_AGE
+        change = raw[w * n * (N_STATES + 2) :].reshape(w - 1, n, 2)
+        echo = state == ECHO
+        both = echo[1:] & echo[:-1]
+        change[..., 0] = np.clip(both * (rng[1:] - rng[:-1]) / self.scale_np[0], -3.0, 3.0)
+        change[..., 1] = both
+        return raw
 
 
 def paper_pose_form(rel_pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

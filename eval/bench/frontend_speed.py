@@ -4,7 +4,8 @@ not a test), and how far its outputs are from a reference run's.
     python -m eval.bench.frontend_speed /tmp/rec [--model M] [--passes 5] [--save out.npz]
     python -m eval.bench.frontend_speed /tmp/rec --compare out.npz
 
-Each pass runs the whole recording from a reset front end; every step is timed. ``--save``
+Each pass runs the whole recording from a reset front end; every step is timed, in wall time
+and in this thread's CPU time (on a shared machine the first also measures the load). ``--save``
 writes the first pass's outputs (scan, confidence, relative pose, covariance per frame);
 ``--compare`` prints the largest absolute difference of this run's outputs from such a file
 (e.g. one written by an earlier version of the code).
@@ -26,20 +27,25 @@ from frontend.inference import FrontEnd
 OUTPUTS = ("scan", "confidence", "rel_pose", "rel_cov")
 
 
-def run(front: FrontEnd, frames: list, passes: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Step times (ms, every pass) and the first pass's outputs, one array per :data:`OUTPUTS`."""
-    times: list[float] = []
+def run(
+    front: FrontEnd, frames: list, passes: int
+) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """Wall and CPU (this thread's) time of each step in ms, every pass, and the first pass's
+    outputs, one array per :data:`OUTPUTS`."""
+    wall: list[float] = []
+    cpu: list[float] = []
     outputs: dict[str, list[np.ndarray]] = {k: [] for k in OUTPUTS}
     for p in range(passes):
         front.reset()
         for frame in frames:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             step = front.step(frame)
-            times.append(1000 * (time.perf_counter() - t0))
+            cpu.append(1000 * (time.thread_time() - c0))
+            wall.append(1000 * (time.perf_counter() - t0))
             if p == 0:
                 for k in OUTPUTS:
                     outputs[k].append(getattr(step, k))
-    return np.array(times), {k: np.stack(v) for k, v in outputs.items()}
+    return np.array(wall), np.array(cpu), {k: np.stack(v) for k, v in outputs.items()}
 
 
 def max_differences(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict[str, float]:
@@ -70,12 +76,17 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(1)
     frames = read_bag(a.recording)[0].frames()
     front = FrontEnd.load(a.model)
-    times, outputs = run(front, frames, a.passes)
+    load = os.getloadavg()[0]
+    wall, cpu, outputs = run(front, frames, a.passes)
     print(
-        f"FrontEnd.step over {len(frames)} frames x {a.passes} passes, batch 1, 1 thread "
-        f"(load {os.getloadavg()[0]:.2f}): median {np.median(times):.2f} ms, "
-        f"p95 {np.percentile(times, 95):.2f} ms, first step {times[0]:.1f} ms"
+        f"FrontEnd.step over {len(frames)} frames x {a.passes} passes, batch 1, 1 thread, "
+        f"load {load:.2f} -> {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs"
     )
+    for name, t in (("wall", wall), ("CPU", cpu)):
+        print(
+            f"  {name}: median {np.median(t):.2f} ms, p95 {np.percentile(t, 95):.2f} ms, "
+            f"first step {t[0]:.1f} ms"
+        )
     if a.save:
         np.savez(a.save, **outputs)
         print(f"wrote {a.save}")
