@@ -394,10 +394,9 @@ class FrontendNet(nn.Module):
 Affine = tuple[torch.Tensor, torch.Tensor]  # (bias, weight transposed): x -> addmm(b, x, w)
 
 
-def _affine(m: nn.Linear | nn.Conv1d, rows: slice | torch.Tensor = slice(None)) -> Affine:
-    """A layer's output ``rows`` as an :data:`Affine` (a convolution's over its unfolded input:
-    in channels x taps)."""
-    return m.bias.detach()[rows], m.weight.detach().flatten(1)[rows].T.contiguous()
+def _affine(m: nn.Linear, rows: slice | torch.Tensor = slice(None)) -> Affine:
+    """A linear layer's output ``rows`` as an :data:`Affine`."""
+    return m.bias.detach()[rows], m.weight.detach()[rows].T.contiguous()
 
 
 def _norm(m: nn.LayerNorm) -> tuple:
@@ -446,15 +445,16 @@ def _attention(m: nn.MultiheadAttention) -> tuple[Affine, Affine]:
 class BatchOnePlan:
     """:meth:`FrontendNet.step` for one window at inference, in few tensor ops.
 
-    The network is small (about 12 M multiply-adds a frame): at batch 1, op overhead weighs as
-    much as arithmetic. This computes the same functions in fewer ops, for the same outputs to
-    float32 round-off: token features in numpy; attention as two matmuls and a softmax with
-    the queries' scale in their projection; the first decoder layer's queries (constant)
-    projected once; each linear layer one ``addmm`` on a transposed weight; each circular
-    convolution one matmul over unfolded windows (positions first, so the pose MLP's first
-    weights are reordered instead of the features); the scan head's hit and range outputs
-    apart (contiguous); the previous frame's pose-head channels kept from the step that made
-    them. It reads the net's weights once: build a new plan after changing them.
+    The network is small (about 14 M multiply-adds a frame, counted from the layer sizes): at
+    batch 1, op overhead weighs as much as arithmetic. This computes the same functions in
+    fewer ops, for the same outputs to float32 round-off: token features in numpy; attention
+    as two matmuls and a softmax with the queries' scale in their projection; the first
+    decoder layer's queries (constant) projected once; each linear layer one ``addmm`` on a
+    transposed weight; each circular convolution one matmul over its windows gathered as rows
+    (positions first, so the pose MLP's first weights are reordered instead of the features);
+    the scan head's hit and range outputs apart (contiguous); the previous frame's pose-head
+    channels kept from the step that made them. It reads the net's weights once: build a new
+    plan after changing them.
     """
 
     def __init__(self, net: FrontendNet) -> None:
