@@ -200,9 +200,9 @@ class LocalMap:
         return np.asarray(tree.query_ball_point(np.asarray(xy, float), radius), dtype=np.int64)
 
     def tree(self) -> tuple[np.ndarray, cKDTree]:
-        """The points and their KD-tree, built once per map change. Unbalanced and not compacted:
-        built in about half the time, and a nearest-neighbour query is exact whatever the tree's
-        shape (the same matches)."""
+        """The points and their KD-tree (radius queries: :meth:`near`), built once per map change.
+        Unbalanced and not compacted: built in about half the time, and a query is exact whatever
+        the tree's shape. Registration reads :meth:`grid` instead."""
         if self._tree is None:
             self._tree = cKDTree(self.points(), balanced_tree=False, compact_nodes=False)
         return self.points(), self._tree
