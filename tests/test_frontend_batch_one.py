@@ -14,14 +14,6 @@ from frontend.window import MAX_AGE, N_STATES
 RING = RingGeometry.from_config(RingConfig())
 
 
-@pytest.fixture
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def random_window(rng: np.random.Generator, k: int, n: int) -> list[torch.Tensor]:
     """A (K+1)-frame batch-1 window with every state, echo ranges and ages, and motions."""
     state = rng.integers(0, N_STATES, (1, k + 1, n))
@@ -44,7 +36,7 @@ def assert_same_step(a, b, atol: float) -> None:
 
 
 @pytest.mark.parametrize("k", [2, 3, 5])
-def test_the_plan_steps_like_the_network(tiny_model_config, k, one_thread):
+def test_the_plan_steps_like_the_network(tiny_model_config, k):
     torch.manual_seed(k)
     cfg = tiny_model_config.model_copy(update={"window": k})
     net = FrontendNet(cfg, RING).eval()
@@ -66,7 +58,7 @@ def test_the_plans_frame_poses_are_the_networks(tiny_model_config, k):
     assert np.allclose(plan.frame_poses(motion), ref, atol=1e-12)
 
 
-def test_the_shipped_front_end_answers_as_without_the_plan(one_thread):
+def test_the_shipped_front_end_answers_as_without_the_plan():
     frames = toy_recording(4, 8.0)[0].frames()
     fast, ref = FrontEnd.load(None), FrontEnd.load(None)
     ref._plan = None  # FrontendNet.step's own path
