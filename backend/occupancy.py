@@ -221,9 +221,8 @@ class OccupancyGrid:
         best_free, best_hit = _strongest_updates(
             o, d, length, short, w, hit, r0, c0, r1 - r0, c1 - c0
         )
-        update = np.where(best_hit > 0, self.l_occ * best_hit, self.l_free * best_free)
         view = self.logodds[r0:r1, c0:c1]
-        np.clip(view + update, self.l_min, self.l_max, out=view)
+        _apply_updates(view, best_free, best_hit, self.l_occ, self.l_free, self.l_min, self.l_max)
 
     def clear(self) -> None:
         """Forget everything (before a rebuild at new poses), keeping the extent."""
@@ -380,3 +379,17 @@ def _strongest_updates(o, d, length, short, w, hit, r0, c0, nr, nc):  # pragma: 
             if 0 <= r < nr and 0 <= c < nc and w[b] > best_hit[r, c]:
                 best_hit[r, c] = w[b]
     return best_free, best_hit
+
+
+@njit(cache=True, nogil=True)
+def _apply_updates(view, best_free, best_hit, l_occ, l_free, l_min, l_max):  # pragma: no cover
+    """``view`` (float32) += each cell's update, a hit's if it has one, else its free one,
+    clipped to [l_min, l_max] in float64 and stored rounded: numpy's
+    ``clip(view + where(...), out=view)`` cell by cell, without its window-sized temporaries."""
+    for r in range(view.shape[0]):
+        for c in range(view.shape[1]):
+            if best_hit[r, c] > 0:
+                u = l_occ * best_hit[r, c]
+            else:
+                u = l_free * best_free[r, c]
+            view[r, c] = min(max(np.float64(view[r, c]) + u, l_min), l_max)
