@@ -101,6 +101,24 @@ def test_correlative_search_finds_a_known_offset():
     assert score > 0.9
 
 
+def test_a_loop_in_a_periodic_corridor_is_ambiguous_and_a_unique_one_is_not():
+    # Two walls with a pillar every 2 m: the scan fits one period either way nearly as well.
+    x = np.arange(-12.0, 12.0, 0.05)
+    walls = np.vstack([np.column_stack([x, np.full_like(x, s)]) for s in (-1.5, 1.5)])
+    pillars = np.array([[px, 1.3] for px in np.arange(-12.0, 12.0, 2.0)])
+    corridor = np.vstack([walls, pillars])
+    cfg = BaselineConfig()
+    seen = corridor[np.abs(corridor[:, 0]) < 4.0]  # the scan sees 8 m of the 24 m submap
+    peaks = lidar_baseline.Matcher(corridor).match_all(seen, np.zeros(3), 5.0, np.radians(10))
+    # Any place along it fits (the best here is 4 m off): the loop must be refused.
+    assert lidar_baseline._ambiguous(peaks, cfg)
+    rng = np.random.default_rng(4)
+    room = rng.uniform(-5, 5, (400, 2))
+    peaks = lidar_baseline.Matcher(room).match_all(room[:200], np.zeros(3), 5.0, np.radians(10))
+    np.testing.assert_allclose(peaks[0][2], 0.0, atol=0.03)
+    assert not lidar_baseline._ambiguous(peaks, cfg)
+
+
 def test_a_stopped_run_keeps_its_scans_and_a_failing_output_loses_nothing_else(tmp_path):
     truth = _path(20)
     ranges, angles = _scans(truth, _room())

@@ -88,12 +88,14 @@ class BaselineConfig(_Section):
         description="score paid per metre / radian away from the constant-velocity prediction",
     )
     odometry_prior_weights: tuple[float, float] = Field(
-        (1.0, 0.1),
+        (1.0, 1.0),
         description="score paid per metre / radian away from the odometry's prediction: a "
         "measurement, trusted where the scans cannot tell (a corridor's length; tests: a "
-        "featureless corridor needs 1.0 per m, 0.1 keeps 0 of 6.8 m). Walls fix the yaw, and the "
-        "logs' odometry errs by up to 7 deg per scan (p95): 0.1 per rad, as for scans alone "
-        "(Freiburg 079, first 300 of every 4th scan: scan-to-map ends 0.26 m off, 0.39 m at 1.0)",
+        "featureless corridor needs 1.0 per m, 0.1 keeps 0 of 6.8 m). The yaw too, as "
+        "Cartographer's matcher weighs its rotation prior: along a long corridor the scans "
+        "alone turn the heading by a bias of about -0.05 deg per scan (Infinite Corridor, every "
+        "2nd scan: -36 deg over the log at 0.1 per rad, the odometry -3.4 deg; ATE 7.63 -> 1.62 m "
+        "with the loop candidates by nearest scan)",
     )
     wide_xy: float = Field(
         1.5,
@@ -125,13 +127,36 @@ class BaselineConfig(_Section):
     submap_scans: int = Field(20, ge=2, le=1000, description="scans per submap")
     loop_every: int = Field(5, ge=1, le=1000, description="try loop closure every N scans")
     loop_radius: float = Field(
-        5.0, gt=0.0, le=100.0, description="candidate submaps within this distance, m"
+        5.0,
+        gt=0.0,
+        le=100.0,
+        description="candidate submaps: those with a scan within this distance, m",
     )
     loop_candidates: int = Field(
         2, ge=1, le=20, description="nearest candidate submaps tried per attempt"
     )
-    loop_xy: float = Field(2.0, gt=0.0, le=20.0, description="loop search half-window, m")
+    loop_xy: float = Field(
+        5.0,
+        gt=0.0,
+        le=20.0,
+        description="loop search half-window, m: it must hold the drift since the submap "
+        "(Cartographer's constraint builder: 7 m). Infinite Corridor, every 2nd scan: at 2.0, 15 "
+        "of 61 loops were 1.1-5.7 m off along the corridor, a period of its doors back; a 5 m "
+        "window around them held the true pose for 12 of the 15",
+    )
     loop_yaw_deg: float = Field(25.0, gt=0.0, le=180.0)
+    loop_ambiguity: float = Field(
+        0.95,
+        gt=0.0,
+        le=1.0,
+        description="a loop is refused when a pose over loop_alias_xy from its match scores "
+        "this fraction of the match's score: a corridor's periodic features (Olson 2009's "
+        "uniqueness test). Infinite Corridor, every 2nd scan, 5 m window: the 4 matches still "
+        "1-9 m off scored 0.95-0.98 of the best, 6 of the 57 good ones did",
+    )
+    loop_alias_xy: float = Field(
+        1.0, gt=0.0, le=20.0, description="distance beyond which a peak is another place, m"
+    )
     loop_fitness: float = Field(
         0.70, gt=0.0, le=1.0, description="fraction of points within 0.10 m of the submap"
     )
@@ -290,7 +315,21 @@ class Matcher:
         candidates: int = 8,
     ) -> tuple[np.ndarray, float]:
         """Best pose in the window around ``centre`` and its fine likelihood score in [0, 1]."""
-        best = (-np.inf, 0.0, np.asarray(centre, float))
+        found = self.match_all(points, centre, half_xy, half_yaw, prior, prior_weights, candidates)
+        return (found[0][2], found[0][1]) if found else (np.asarray(centre, float), 0.0)
+
+    def match_all(
+        self,
+        points: np.ndarray,
+        centre: np.ndarray,
+        half_xy: float,
+        half_yaw: float,
+        prior: np.ndarray | None = None,
+        prior_weights: tuple[float, float] = (0.0, 0.0),
+        candidates: int = 8,
+    ) -> list[tuple[float, float, np.ndarray]]:
+        """Every coarse candidate refined: ``(value, score, pose)``, best value first."""
+        found = []
         for _, _, pose in self._search(
             0, points, centre, half_xy, half_yaw, prior, prior_weights, candidates
         ):
@@ -299,9 +338,8 @@ class Matcher:
                 value, score, pose = self._search(
                     level, points, pose, prev_res, prev_yaw, prior, prior_weights, 1
                 )[0]
-            if value > best[0]:
-                best = (value, score, pose)
-        return best[2], best[1]
+            found.append((value, score, pose))
+        return sorted(found, key=lambda f: -f[0])
 
     def _search(
         self,
@@ -494,13 +532,9 @@ class Submap:
     anchor: int  # scan index
     last: int  # last scan index in it
     points: np.ndarray  # (P, 2) in the anchor frame
-    centre: np.ndarray = field(init=False)  # (2,) in the anchor frame
     _matcher: Matcher | None = field(default=None, init=False, repr=False)
     _tree: cKDTree | None = field(default=None, init=False, repr=False)
     _voxels: object = field(default=None, init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        self.centre = self.points.mean(0)
 
     def matcher(self) -> Matcher:
         if self._matcher is None:
@@ -725,14 +759,16 @@ def _close_loops(
     cov: np.ndarray,
 ) -> list[Loop]:
     """Match scan ``k`` against the nearest older submaps; the accepted matches."""
-    current = graph.pose(k)
+    nodes = graph.estimate()
+    current = nodes[k]
     recent = k - 2 * cfg.submap_scans  # the latest submaps are already tied in by odometry
     candidates = []
     for s in submaps:
         if s.last > recent:
             continue
-        anchor = graph.pose(s.anchor)
-        d = np.hypot(*(se2.transform_points(anchor, s.centre[None])[0] - current[:2]))
+        # The distance to the submap's nearest scan, not to its points' centre: a submap of a
+        # long corridor spans 40 m (20 scans of 2 m), and its centre lies far from most of them.
+        d = float(np.hypot(*(nodes[s.anchor : s.last + 1, :2] - current[:2]).T).min())
         if d <= cfg.loop_radius:
             candidates.append((d, s))
     candidates.sort(key=lambda c: c[0])
@@ -741,19 +777,32 @@ def _close_loops(
     found = []
     registration = get_registration(_kiss_config(cfg))
     for _, s in candidates[: cfg.loop_candidates]:
-        guess = se2.between(graph.pose(s.anchor), current)
-        pose, _ = s.matcher().match(
+        guess = se2.between(nodes[s.anchor], current)
+        peaks = s.matcher().match_all(
             probe,
             guess,
             cfg.loop_xy,
             np.radians(cfg.loop_yaw_deg),
             candidates=cfg.coarse_candidates,
         )
+        if not peaks or _ambiguous(peaks, cfg):
+            continue
+        pose = peaks[0][2]
         pose = polish(registration, source, s.voxels(cfg), pose, cfg)
         fit, rms = fitness(source, pose, s)
         if fit >= cfg.loop_fitness:
             found.append(Loop(s.anchor, k, pose, cov, fit, rms, None))
     return found
+
+
+def _ambiguous(peaks: list[tuple[float, float, np.ndarray]], cfg: BaselineConfig) -> bool:
+    """Whether another place (over ``loop_alias_xy`` from the best peak) scores nearly as well."""
+    best = peaks[0]
+    return any(
+        np.hypot(*(p[2][:2] - best[2][:2])) > cfg.loop_alias_xy
+        and p[1] >= cfg.loop_ambiguity * best[1]
+        for p in peaks[1:]
+    )
 
 
 def save_result(
