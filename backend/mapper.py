@@ -38,7 +38,6 @@ from typing import Literal
 
 import numpy as np
 from pydantic import Field
-from scipy.stats import chi2
 
 from backend.anchor import Anchor, AnchorConfig
 from backend.echo_factor import EchoConfig, EchoModel
@@ -57,7 +56,7 @@ from backend.motion import (
     inflate,
 )
 from backend.occupancy import GridConfig, OccupancyGrid
-from backend.pose_graph import IndeterminantSystem, PoseGraph, key
+from backend.pose_graph import IndeterminantSystem, PoseGraph, chi2_ppf, key
 from backend.scan_to_map import LocalMap, ScanMatcher, ScanToMapConfig, one_per_voxel
 from egst_graph import se2
 from egst_graph.config import MotionLimits, _Section
@@ -298,9 +297,9 @@ class Mapper:
         )  # (pose, ranges, conf)
         self._grid_first = 0  # self._first when the grid was last rebuilt
         self._last_loop = -(10**9)  # frame of the last accepted loop
-        self._chi2_s2m = chi2.ppf(c.scan_to_map.gate, 3)
-        self._chi2_echo = chi2.ppf(c.echo.gate, 3)
-        self._chi2_anchor = chi2.ppf(c.anchor.gate, 3)
+        self._chi2_s2m = chi2_ppf(c.scan_to_map.gate, 3)
+        self._chi2_echo = chi2_ppf(c.echo.gate, 3)
+        self._chi2_anchor = chi2_ppf(c.anchor.gate, 3)
 
     # ---- one frame ---------------------------------------------------------------------------
     def step(self, fs: FrontendStep) -> MapperStep:
@@ -677,7 +676,7 @@ class Mapper:
         self.graph.update()
         d = se2.log(se2.between(rel, se2.between(self.pose_of(i), self.graph.pose(j))))
         m2 = float(d @ np.linalg.solve(cov, d))
-        if m2 > chi2.ppf(0.99, 3):
+        if m2 > chi2_ppf(0.99, 3):
             self.counters.loops_rejected += 1
             events.append(
                 f"loop {i}->{j} over-ruled by the robust kernel (chi2 {m2:.1f}){': ' + why if why else ''}"
