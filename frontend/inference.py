@@ -7,7 +7,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -22,9 +22,11 @@ from egst_graph.frames import (
     checked_frame,
 )
 from frontend.checkpoint import check_geometry, load_model, model_paths
-from frontend.data import FrameData
 from frontend.model import BatchOnePlan, FrontendNet, ScanOutput
 from frontend.window import MAX_AGE, MISSING, Window
+
+if TYPE_CHECKING:  # only a type here: importing it would import the simulator (1 s) into every run
+    from frontend.data import FrameData
 
 DEFAULT_MODEL = Path(egst_graph.__file__).resolve().parent / "models" / "default"
 FIRST_FRAME_COV = np.diag([1e-6, 1e-6, 1e-6])  # no previous frame: the "motion" is exactly zero
