@@ -280,6 +280,9 @@ class Mapper:
         self._echo_map: tuple[np.ndarray, OccupancyGrid] | None = None  # (poses, forward map)
         self.counters = Counters()
         self.timer = StageTimer()  # ms per frame of each back-end stage
+        # (frame, measured step from k-1, covariance, accepted) of every scan-to-map match, when a
+        # caller sets a list here (eval.bench.scan_to_map); None keeps nothing
+        self.registrations: list[tuple[int, np.ndarray, np.ndarray, bool]] | None = None
         self.events: list[str] = []
         self.stamps = array("d")
         self.odom = Rows(3)  # the plain composition (odom frame) ...
@@ -589,7 +592,10 @@ class Mapper:
             self.counters.scan_to_map_failed += 1
             return guess
         cov = match.cov * s.cov_scale
-        if self._gated_between(k, prev, match.pose, cov, rel, rel_cov, self._chi2_s2m):
+        added = self._gated_between(k, prev, match.pose, cov, rel, rel_cov, self._chi2_s2m)
+        if self.registrations is not None:
+            self.registrations.append((k, se2.between(prev, match.pose), cov, added))
+        if added:
             self.counters.scan_to_map_added += 1
             return match.pose
         self.counters.scan_to_map_gated += 1

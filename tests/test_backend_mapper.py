@@ -150,3 +150,21 @@ def test_rows_keep_fixed_shape_rows_compactly():
     assert np.array_equal(rows[-1], np.eye(3) * 3) and np.array_equal(rows[1], np.eye(3))
     with pytest.raises(IndexError, match="row 4 of 4"):
         rows[4]
+
+
+def test_registrations_keep_every_scan_to_map_match_with_its_gate(recording):
+    rec, truth, frames = recording
+    front = OracleFrontEnd(truth, rec.ring, seed=2)
+    mapper = Mapper(rec.ring, build(MapperConfig, {"loops": {"enabled": False}}))
+    mapper.registrations = []
+    for f in frames:
+        mapper.step(front.step(f))
+    regs = mapper.registrations
+    c = mapper.counters
+    assert len(regs) == c.scan_to_map_added + c.scan_to_map_gated > 0
+    assert sum(taken for *_, taken in regs) == c.scan_to_map_added
+    # oracle scans: each match's step is within a few cm of the true step
+    k, measured, cov, _ = regs[len(regs) // 2]
+    true = se2.between(truth.poses[k - 1], truth.poses[k])
+    assert np.linalg.norm(se2.log(se2.between(true, measured))[:2]) < 0.05
+    assert cov.shape == (3, 3) and np.all(np.linalg.eigvalsh(cov) > 0)
