@@ -307,3 +307,17 @@ def test_no_retry_where_its_window_cannot_hold_the_odometry():
     # A window reaching 2.5 m holds the truth but takes the aliases a period back, which fit the
     # mapped walls better than the truth at the map's edge (measured: 21.0 m short).
     assert _pillared_run(wide_xy=2.5) < -2.0
+
+
+def test_loop_candidates_are_measured_to_the_submaps_nearest_scan():
+    # A corridor submap: scans 10..30 every 2 m along x (40 m). A revisit at (58, 0.5), beside
+    # its last scan (x = 58), is 0.5 m from it, though 20 m from the submap's middle.
+    nodes = np.array([[2.0 * (k - 10) + 18.0, 0.0, 0.0] for k in range(40)])
+    submap = lidar_baseline.Submap(anchor=10, last=30, points=np.zeros((5, 2)))
+    assert lidar_baseline.submap_distance(nodes, submap, np.array([58.0, 0.5])) == pytest.approx(
+        0.5
+    )
+    # scans outside the submap (31.., at x >= 60) do not count
+    assert lidar_baseline.submap_distance(nodes, submap, np.array([62.0, 0.0])) == pytest.approx(
+        4.0
+    )

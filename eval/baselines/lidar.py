@@ -751,6 +751,13 @@ def _laser_motions(
     return [r if ok else None for r, ok in zip(rel, covered.astype(bool))]
 
 
+def submap_distance(nodes: np.ndarray, submap: Submap, xy: np.ndarray) -> float:
+    """m from ``xy`` to the submap's nearest scan (``nodes``: every scan's pose). Not to its
+    points' centre: a submap of a long corridor spans 40 m (20 scans of 2 m), and its centre lies
+    far from most of them."""
+    return float(np.hypot(*(nodes[submap.anchor : submap.last + 1, :2] - xy).T).min())
+
+
 def _close_loops(
     k: int,
     points: np.ndarray,
@@ -767,9 +774,7 @@ def _close_loops(
     for s in submaps:
         if s.last > recent:
             continue
-        # The distance to the submap's nearest scan, not to its points' centre: a submap of a
-        # long corridor spans 40 m (20 scans of 2 m), and its centre lies far from most of them.
-        d = float(np.hypot(*(nodes[s.anchor : s.last + 1, :2] - current[:2]).T).min())
+        d = submap_distance(nodes, s, current[:2])
         if d <= cfg.loop_radius:
             candidates.append((d, s))
     candidates.sort(key=lambda c: c[0])
