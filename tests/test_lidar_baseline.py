@@ -321,3 +321,29 @@ def test_loop_candidates_are_measured_to_the_submaps_nearest_scan():
     assert lidar_baseline.submap_distance(nodes, submap, np.array([62.0, 0.0])) == pytest.approx(
         4.0
     )
+
+
+@pytest.mark.parametrize(
+    "disagreement_deg, count, agree, expected",
+    [
+        (2.0, 20, 0.5, 0.25),  # the odometry's heading errs by 2 deg a scan: a quarter of the pull
+        (0.2, 20, 0.5, 1.0),  # it agrees with the scans: the whole pull
+        (2.0, 4, 0.5, 1.0),  # too few matches to tell yet
+        (2.0, 20, None, 1.0),  # the fixed pull
+    ],
+)
+def test_the_yaw_pull_follows_the_odometrys_heading_agreement(
+    disagreement_deg, count, agree, expected
+):
+    cfg = BaselineConfig(yaw_agreement_deg=agree, odometry_prior_weights=(1.0, 0.8))
+    odo = lidar_baseline.ScanToMapOdometry(cfg)
+    odo.yaw_disagreement.extend([np.radians(disagreement_deg)] * count)
+    xy, yaw = odo._odometry_weights()
+    assert xy == 1.0 and yaw == pytest.approx(0.8 * expected)
+
+
+def test_the_heading_agreement_is_taken_over_the_last_matches_only():
+    cfg = BaselineConfig(yaw_agreement_scans=10)
+    odo = lidar_baseline.ScanToMapOdometry(cfg)
+    odo.yaw_disagreement.extend([np.radians(5.0)] * 30 + [np.radians(0.1)] * 10)
+    assert odo._odometry_weights()[1] == pytest.approx(cfg.odometry_prior_weights[1])

@@ -23,6 +23,7 @@ One scan's path through the code:
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -97,6 +98,19 @@ class BaselineConfig(_Section):
         "2nd scan: -36 deg over the log at 0.1 per rad, the odometry -3.4 deg; ATE 7.63 -> 1.62 m "
         "with the loop candidates by nearest scan). It costs Intel, whose odometry errs by 2.6 deg "
         "per scan (median): 0.081 m at 0.1 per rad, 0.130 m at 1.0 (with the 5 m loop window)",
+    )
+    yaw_agreement_deg: float | None = Field(
+        0.5,
+        gt=0.0,
+        le=45.0,
+        description="the yaw pull towards the odometry (odometry_prior_weights[1]) is scaled by "
+        "min(1, this / the median disagreement of the odometry's heading step with the matched "
+        "scans' over the last yaw_agreement_scans): a heading the scans confirm is held, one "
+        "that errs is let go (Infinite Corridor: odometry heading 0.46 deg per 2 m step; Intel "
+        "2.6 deg per scan, where the full pull costs 0.081 -> 0.130 m). null: the fixed pull",
+    )
+    yaw_agreement_scans: int = Field(
+        50, ge=5, le=10000, description="good matches the heading agreement is taken over"
     )
     wide_xy: float = Field(
         1.5,
@@ -395,6 +409,7 @@ class ScanToMapOdometry:
         self.registration = get_registration(kc)
         self.poses: list[np.ndarray] = []
         self.scores: list[float] = []
+        self.yaw_disagreement: deque[float] = deque(maxlen=cfg.yaw_agreement_scans)  # rad
 
     def register(self, points: np.ndarray, motion: np.ndarray | None = None) -> np.ndarray:
         """Pose of a scan (points ``(P, 2)`` in the laser frame) in the odometry frame.
@@ -426,7 +441,7 @@ class ScanToMapOdometry:
                     half_yaw = np.radians(cfg.search_yaw_deg) + 0.5 * abs(float(step[2]))
                 else:  # the odometry measured the motion: search around it
                     centre, half_xy, half_yaw = guess, cfg.search_xy, np.radians(cfg.search_yaw_deg)
-                weights = cfg.prior_weights if motion is None else cfg.odometry_prior_weights
+                weights = cfg.prior_weights if motion is None else self._odometry_weights()
                 pose, score = matcher.match(
                     probe,
                     centre,
@@ -439,10 +454,24 @@ class ScanToMapOdometry:
                 if score < (cfg.min_score if motion is None else cfg.odometry_min_score):
                     pose, score = self._retry(matcher, probe, last, motion, pose, score, points)
                 pose = polish(self.registration, source, self.local_map, pose, cfg)
+                if motion is not None and score >= cfg.odometry_min_score:
+                    # the polished (prior-free) heading step against the odometry's
+                    turn = se2.wrap(pose[2] - last[2])
+                    self.yaw_disagreement.append(abs(float(se2.wrap(turn - motion[2]))))
             self.scores.append(score)
         self.local_map.update(planar_xyz(frame), se2.to_matrix(pose))
         self.poses.append(pose)
         return pose
+
+    def _odometry_weights(self) -> tuple[float, float]:
+        """The prior weights around the odometry's prediction, the yaw's scaled by how well the
+        odometry's heading has agreed with the matched scans (``yaw_agreement_deg``)."""
+        xy, yaw = self.cfg.odometry_prior_weights
+        agree = self.cfg.yaw_agreement_deg
+        if agree is None or len(self.yaw_disagreement) < 5:
+            return xy, yaw
+        spread = float(np.median(self.yaw_disagreement))
+        return xy, yaw * min(1.0, np.radians(agree) / max(spread, 1e-9))
 
     def _retry(
         self,
