@@ -96,8 +96,9 @@ class BaselineConfig(_Section):
         "Cartographer's matcher weighs its rotation prior: along a long corridor the scans "
         "alone turn the heading by a bias of about -0.05 deg per scan (Infinite Corridor, every "
         "2nd scan: -36 deg over the log at 0.1 per rad, the odometry -3.4 deg; ATE 7.63 -> 1.62 m "
-        "with the loop candidates by nearest scan). It costs Intel, whose odometry errs by 2.6 deg "
-        "per scan (median): 0.081 m at 0.1 per rad, 0.130 m at 1.0 (with the 5 m loop window)",
+        "with the loop candidates by nearest scan). Fixed, it costs Intel, whose odometry errs by "
+        "2.6 deg per scan (median): 0.081 m at 0.1 per rad, 0.130 m at 1.0 (with the 5 m loop "
+        "window); yaw_agreement_deg scales it by how well the odometry's heading agrees",
     )
     yaw_agreement_deg: float | None = Field(
         0.5,
