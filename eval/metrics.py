@@ -19,8 +19,8 @@ from evo.core import filters
 from evo.core import metrics as evo_metrics
 from evo.core import trajectory as evo_trajectory
 from scipy.spatial import cKDTree
-from scipy.special import gammaincinv
 
+from backend.pose_graph import chi2_ppf
 from egst_graph import se2
 from egst_graph.frames import has_return, polar_points, scan_angles
 from egst_graph.sim.raycast import cast
@@ -430,9 +430,7 @@ class Consistency:
         return dict(self.__dict__)
 
 
-# chi2.ppf(0.95, 3) by scipy.stats' own formula (the same bits) without importing scipy.stats,
-# 0.9 s of every mapping run's start
-NEES_95 = float(2.0 * gammaincinv(1.5, 0.95))
+NEES_95 = chi2_ppf(0.95, 3)  # the bound that holds 95 % of a calibrated 3-dof NEES
 
 
 def consistency(pred: np.ndarray, cov: np.ndarray, truth: np.ndarray) -> Consistency:

@@ -84,6 +84,7 @@ def main() -> None:
     torch.set_num_threads(1)
     on = mapper_config(args.config, odometry=args.odometry)
     off = mapper_config(args.config, odometry=args.odometry, scan_to_map=False)
+    front = FrontEnd.load(args.model)
     print(
         "recording            matches  taken  fwd ratio match/odom  step err match (mm, deg)  "
         "odom (mm, deg)  NEES x / y / yaw     ATE with / without (m)"
@@ -92,17 +93,17 @@ def main() -> None:
         rec, truth = read_bag(path)
         if truth is None:
             raise SystemExit(f"{path}: no truth sidecar: this bench needs the true poses")
-        front = FrontEnd.load(args.model)
         front.check_geometry(rec.ring, path)
+        front.reset()
         steps = [front.step(frame) for frame in rec.frames()]
         stamps = np.array([s.frame.stamp for s in steps])
         truth_poses = se2.interpolate(truth.frame_stamps, truth.poses, stamps)
-        ate = []
-        for cfg in (on, off):
-            mapper, traj = replay(rec, steps, cfg)
-            ate.append(trajectory_errors(stamps, traj, stamps, truth_poses).ate_rmse)
-            if cfg is on:
-                s = summary(mapper, truth_poses)
+        mapper, traj = replay(rec, steps, on)
+        s = summary(mapper, truth_poses)
+        ate = [
+            trajectory_errors(stamps, t, stamps, truth_poses).ate_rmse
+            for t in (traj, replay(rec, steps, off)[1])
+        ]
         print(
             f"{Path(path).name[:20]:20s} {s['matches']:7d} {s['accepted']:6.0%}  "
             f"{s['forward_match']:8.3f} / {s['forward_odom']:.3f}      "
