@@ -327,8 +327,9 @@ class Mapper:
             pose, cov = self.odom[-1], self.odom_covs[-1]
         else:
             pose, cov = self._graph_step(k, fs, learned, rel, rel_cov, wheel, turn, pts, w, events)
-        with self.timer.stage("local_map"):
-            self.local_map.add(pose, pts)
+        if self.graph is not None:
+            with self.timer.stage("local_map"):
+                self._grow_local_map(k)
         with self.timer.stage("occupancy"):
             self._integrate(pose, *scan)
             self._integrated_at.append(pose)
@@ -695,10 +696,18 @@ class Mapper:
         self.loops.refresh(self.trajectory())
         return True
 
+    def _grow_local_map(self, k: int) -> None:
+        """Frame k's turn has passed: the scan ``skip_recent`` frames older joins the local map,
+        at its current estimate."""
+        j = k - self.cfg.scan_to_map.skip_recent
+        if j >= self._first:
+            self.local_map.add(self.graph.pose(j), self._points[j - self._first])
+
     def _rebuild_local_map(self, k: int) -> None:
-        first = max(self._first, k + 1 - self.cfg.loops.rebuild_frames)
+        last = k - self.cfg.scan_to_map.skip_recent
+        first = max(self._first, last + 1 - self.cfg.loops.rebuild_frames)
         self.local_map.rebuild(
-            [(self.graph.pose(i), self._points[i - self._first]) for i in range(first, k + 1)]
+            [(self.graph.pose(i), self._points[i - self._first]) for i in range(first, last + 1)]
         )
 
     def _integrate(

@@ -74,6 +74,14 @@ class ScanToMapConfig(_Section):
         0.99, gt=0.0, lt=1.0, description="chi-square acceptance probability, 3 dof"
     )
     warmup_frames: int = Field(3, ge=1, le=1000, description="frames in the map before registering")
+    skip_recent: int = Field(
+        2,
+        ge=0,
+        le=100,
+        description="the newest scans kept out of the local map a frame registers against: "
+        "consecutive generated scans share K - 1 of their windows' readings (K = 3 shipped), so "
+        "their errors agree and a match to them falls short of the motion",
+    )
 
 
 @dataclass(frozen=True)

@@ -52,6 +52,7 @@ scan_to_map:              # the generated scan registered on the local voxel map
   min_sigma: 0.03         # m: floor on the residual spread
   cov_scale: 4.0          # scan points of one frame are not independent: inflate the covariance
   gate: 0.99              # chi-square acceptance probability against the odometry (3 dof)
+  skip_recent: 2          # newest scans left out of the map a frame registers on (they share its window's readings)
   warmup_frames: 3
 
 echo:                     # the 12 raw readings fitted to the map through the cone model

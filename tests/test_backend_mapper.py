@@ -168,3 +168,33 @@ def test_registrations_keep_every_scan_to_map_match_with_its_gate(recording):
     true = se2.between(truth.poses[k - 1], truth.poses[k])
     assert np.linalg.norm(se2.log(se2.between(true, measured))[:2]) < 0.05
     assert cov.shape == (3, 3) and np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+@pytest.mark.parametrize("skip", [0, 2])
+def test_a_frame_is_not_registered_against_the_newest_scans(recording, skip):
+    rec, truth, frames = recording
+    front = OracleFrontEnd(truth, rec.ring, seed=2)
+    cfg = {"loops": {"enabled": False}, "scan_to_map": {"skip_recent": skip}}
+    mapper = Mapper(rec.ring, build(MapperConfig, cfg))
+    in_map: list[int] = []  # frames whose points the local map took, in order
+    add, register = mapper.local_map.add, mapper.matcher.register
+
+    def spy_add(pose, pts):
+        in_map.append(next(i for i, p in enumerate(mapper._points) if p is pts))
+        add(pose, pts)
+
+    def spy_register(pts, w, local_map, guess):
+        seen.append((len(mapper._points) - 1, list(in_map)))
+        return register(pts, w, local_map, guess)
+
+    seen: list[tuple[int, list[int]]] = []
+    mapper.local_map.add, mapper.matcher.register = spy_add, spy_register
+    for f in frames[:12]:
+        mapper.step(front.step(f))
+    # frame k meets the scans of frames 0 .. k-1-skip, each once
+    assert [k for k, _ in seen] == list(range(3, 12))
+    assert all(ids == list(range(k - skip)) for k, ids in seen)
+    # after a loop the local map is rebuilt from the same frames: all but the newest `skip`
+    in_map.clear()
+    mapper.add_loop(2, 10, se2.between(truth.poses[2], truth.poses[10]), np.eye(3) * 1e-4)
+    assert in_map == list(range(12 - skip))
