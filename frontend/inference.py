@@ -91,9 +91,15 @@ class FrontEnd:
         frame, events = checked_frame(frame, self.geometry)
         first = self._last_stamp is None
         self._window.push(frame)
-        a = self._window.arrays()
-        x = [torch.from_numpy(np.asarray(a[k]))[None] for k in ("state", "range", "age", "motion")]
-        out = self.net.step(x[0].long(), *x[1:], self._prev, self._plan)
+        w = self._window.arrays()
+        a = [w[k] for k in ("state", "range", "age", "motion")]
+        if self._plan is not None:
+            out, beams = self._plan.run(*a, self._prev)
+            conf, mode = beams.confidence, beams.mode
+        else:  # FrontendNet.step's own path
+            x = [torch.from_numpy(v)[None] for v in a]
+            out = self.net.step(x[0].long(), *x[1:], self._prev)
+            conf, mode = (t[0].numpy() for t in (out.cur.confidence, out.cur.mode_range()))
         # (numpy: a tenth of torch's time for this check here)
         finite = all(
             np.isfinite(t.numpy()).all() for t in (out.cur.hit_logit, out.cur.range_logits)
@@ -107,8 +113,8 @@ class FrontEnd:
         step = check_step(
             FrontendStep(
                 frame,
-                scan_ranges(out.cur, self.threshold)[0].numpy().astype(float),
-                out.cur.confidence[0].numpy().astype(float),
+                np.where(conf >= self.threshold, mode, np.inf).astype(float),  # as scan_ranges
+                conf.astype(float),
                 rel,
                 cov,
                 tuple(events),

@@ -403,7 +403,15 @@ def _norm(m: nn.LayerNorm) -> tuple:
     return m.normalized_shape, m.weight.detach(), m.bias.detach(), m.eps
 
 
-def _conv(m: nn.Conv1d, length: int) -> tuple[Affine, torch.Tensor]:
+def _normed_affine(norm: nn.LayerNorm, w: torch.Tensor, b: torch.Tensor) -> Affine:
+    """``x -> LayerNorm(x) @ w.T + b`` as an :data:`Affine` on the norm without its own scale and
+    shift (folded into the weights, in float64), for projections that share one norm."""
+    g, beta = norm.weight.detach().double(), norm.bias.detach().double()
+    w = w.double()
+    return (b.double() + w @ beta).float(), (w * g).T.float().contiguous()
+
+
+def _conv(m: nn.Conv1d, length: int) -> tuple[Affine, np.ndarray]:
     """A circular 1-D convolution over ``length`` positions as (:data:`Affine` over its input
     windows, taps x in channels; the input rows of every window, flat)."""
     taps, pad, stride = m.kernel_size[0], m.padding[0], m.stride[0]
@@ -412,14 +420,23 @@ def _conv(m: nn.Conv1d, length: int) -> tuple[Affine, torch.Tensor]:
     starts = torch.arange((length + 2 * pad - taps) // stride + 1) * stride - pad
     rows = (starts[:, None] + torch.arange(taps)) % length
     w = m.weight.detach().transpose(1, 2).flatten(1)
-    return (m.bias.detach(), w.T.contiguous()), rows.flatten()
+    return (m.bias.detach(), w.T.contiguous()), rows.flatten().numpy()
 
 
-def _circular_conv(x: torch.Tensor, conv: tuple[Affine, torch.Tensor]) -> torch.Tensor:
-    """Conv1d with circular padding on ``x (L, C)`` (positions first): one matmul over the
-    windows gathered as rows. Returns ``(L_out, C_out)``."""
+def _circular_conv(x: torch.Tensor, conv: tuple[Affine, np.ndarray]) -> torch.Tensor:
+    """Conv1d with circular padding on a contiguous ``x (L, C)`` (positions first): one matmul
+    over the windows gathered as rows (numpy's take: half of index_select's time here).
+    Returns ``(L_out, C_out)``."""
     (b, w), rows = conv
-    return torch.addmm(b, x.index_select(0, rows).view(-1, len(w)), w)
+    return torch.addmm(b, torch.from_numpy(x.numpy().take(rows, 0)).view(-1, len(w)), w)
+
+
+def _gelu(x: torch.Tensor) -> torch.Tensor:
+    """``F.gelu`` (exact) of a matrix through ATen's own vectorised kernel: on a contiguous float
+    tensor it goes to oneDNN, whose cost per call (15-20 us more, measured at these sizes)
+    outweighs these small layers' arithmetic; a view that is not contiguous (transposed, or a
+    single row repeated) takes ATen's kernel. Returns a contiguous ``(L, C)``."""
+    return F.gelu(x.t()).t() if len(x) > 1 else F.gelu(x.expand(2, -1))[:1]
 
 
 def _heads(x: torch.Tensor, n: int, heads: int) -> torch.Tensor:
@@ -429,17 +446,67 @@ def _heads(x: torch.Tensor, n: int, heads: int) -> torch.Tensor:
 
 def _attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     """Attention of queries already scaled by 1 / sqrt(dh), ``(heads, L, dh)`` each, merged
-    back to ``(L, heads * dh)``."""
-    x = torch.softmax(q @ k.transpose(1, 2), -1) @ v
+    back to ``(L, heads * dh)`` (bmm: matmul's broadcasting costs more than the product here)."""
+    x = torch.bmm(torch.softmax(torch.bmm(q, k.transpose(1, 2)), -1), v)
     return x.transpose(0, 1).reshape(x.shape[1], -1)
 
 
-def _attention(m: nn.MultiheadAttention) -> tuple[Affine, Affine]:
-    """Packed in-projection (queries times 1 / sqrt(dh), as attention scales them) and out."""
+def _attention(m: nn.MultiheadAttention) -> tuple[torch.Tensor, torch.Tensor, Affine]:
+    """Packed in-projection (bias, weight) in PyTorch's layout, the queries' rows times
+    1 / sqrt(dh) as attention scales them, and the out-projection."""
     w, b = m.in_proj_weight.detach(), m.in_proj_bias.detach()
     scale = torch.ones(len(w), 1)
     scale[: m.embed_dim] = 1.0 / math.sqrt(m.head_dim)
-    return (b * scale[:, 0], (w * scale).T.contiguous()), _affine(m.out_proj)
+    return b * scale[:, 0], w * scale, _affine(m.out_proj)
+
+
+@dataclass
+class Beams:
+    """One generated scan per beam, in numpy (``(720,)`` each): what the live front end and the
+    pose head read from it."""
+
+    confidence: np.ndarray  # sigmoid of the hit logit
+    mean: np.ndarray  # ScanOutput.mean_range
+    mode: np.ndarray  # ScanOutput.mode_range
+
+
+class BeamReader:
+    """:class:`Beams` of one scan from its ``hit (720,)`` and ``range (720, R)`` logits
+    (float32 numpy): ``reader(hit, logits)``.
+
+    The softmax's normaliser cancels in both the mean and the mode, so both come from
+    ``e = exp(logit - max)`` laid out bins first (every reduction then runs along the beams):
+    the mode's peak is the first bin where ``e`` is 1 (argmax of the probabilities, ties
+    included), its neighbours zero-padded as in :meth:`ScanOutput.mode_range`.
+    """
+
+    def __init__(self, bin_centres: np.ndarray, beams: int = SCAN_BEAMS) -> None:
+        n_bins = len(bin_centres)
+        self.centres = np.zeros(n_bins + 2, np.float32)  # zero-padded, as e's rows
+        self.centres[1:-1] = bin_centres
+        self.sums = np.stack([self.centres, np.ones_like(self.centres)])
+        # The first peak ranks highest; a beam without one (nan logits) gets the last bin.
+        self.rank = np.arange(n_bins, 0, -1, dtype=np.min_scalar_type(n_bins))[:, None]
+        self.around = np.arange(3)[:, None]  # padded rows of a peak and its neighbours
+        self.flat = self.around * beams + np.arange(beams)  # their flat offsets in e
+        self._e = np.zeros((n_bins + 2, beams), np.float32)  # e, its zero rows the padding
+
+    def __call__(self, hit: np.ndarray, logits: np.ndarray) -> Beams:
+        n_bins, e = len(self.rank), self._e
+        lt = np.ascontiguousarray(logits.T)  # (R, 720)
+        t = torch.from_numpy(e[1:-1])
+        torch.sub(torch.from_numpy(lt), torch.from_numpy(lt.max(0)), out=t).exp_()  # (torch's
+        # exp: half of numpy's time here)
+        weighted, total = self.sums @ e
+        peak = np.minimum(n_bins - ((e[1:-1] == 1.0) * self.rank).max(0), n_bins - 1)
+        peak = peak.astype(np.intp)
+        w = e.take(peak * e.shape[1] + self.flat)  # (3, 720)
+        return Beams(
+            torch.sigmoid(torch.from_numpy(hit)).numpy(),
+            weighted / total,
+            (w * self.centres[peak + self.around]).sum(0) / w.sum(0),  # w.sum >= 1: e is 1 at
+            # the peak
+        )
 
 
 class BatchOnePlan:
@@ -448,13 +515,15 @@ class BatchOnePlan:
     The network is small (about 14 M multiply-adds a frame, counted from the layer sizes): at
     batch 1, op overhead weighs as much as arithmetic. This computes the same functions in
     fewer ops, for the same outputs to float32 round-off: token features in numpy; attention
-    as two matmuls and a softmax with the queries' scale in their projection; the first
-    decoder layer's queries (constant) projected once; each linear layer one ``addmm`` on a
-    transposed weight; each circular convolution one matmul over its windows gathered as rows
-    (positions first, so the pose MLP's first weights are reordered instead of the features);
-    the scan head's hit and range outputs apart (contiguous); the previous frame's pose-head
-    channels kept from the step that made them. It reads the net's weights once: build a new
-    plan after changing them.
+    as two batched matmuls and a softmax with the queries' scale in their projection; the first
+    decoder layer's queries (constant) projected once; every decoder layer's keys and values in
+    one matmul after one layer norm (their norms' scales and shifts folded into the weights);
+    each linear layer one ``addmm`` on a transposed weight; each circular convolution one matmul
+    over its windows gathered as rows (positions first, so the pose MLP's first weights are
+    reordered instead of the features); the scan's confidence, mean and mode range in numpy
+    (:class:`BeamReader`, no softmax over every beam); the previous frame's pose-head channels kept
+    from the step that made them. It reads the net's weights once: build a new plan after
+    changing them.
     """
 
     def __init__(self, net: FrontendNet) -> None:
@@ -467,18 +536,28 @@ class BatchOnePlan:
         self.embed, d = _affine(g.embed), cfg.d_model
         if any(e.activation is not F.gelu or not e.norm_first for e in g.encoder.layers):
             raise ValueError("the batch-1 path needs pre-norm GELU encoder layers")
-        self.encoder = [
-            (_norm(e.norm1), *_attention(e.self_attn), _norm(e.norm2))
-            + (_affine(e.linear1), _affine(e.linear2))
-            for e in g.encoder.layers
-        ]
-        self.decoder = []
-        for blk in g.decoder:
-            (b, w), out = _attention(blk.attn)
-            self.decoder.append(
-                (_norm(blk.norm_q), (b[:d], w[:, :d]), _norm(blk.norm_kv), (b[d:], w[:, d:]))
-                + (out, _norm(blk.norm_mlp), _affine(blk.mlp[0]), _affine(blk.mlp[2]))
+        self.encoder = []
+        for e in g.encoder.layers:
+            b, w, out = _attention(e.self_attn)
+            self.encoder.append(
+                (_norm(e.norm1), (b, w.T.contiguous()), out, _norm(e.norm2))
+                + (_affine(e.linear1), _affine(e.linear2))
             )
+        self.decoder, kv = [], []
+        for blk in g.decoder:
+            b, w, out = _attention(blk.attn)
+            kv.append(_normed_affine(blk.norm_kv, w[d:], b[d:]))
+            self.decoder.append(
+                (_norm(blk.norm_q), (b[:d], w[:d].T.contiguous()), out, _norm(blk.norm_mlp))
+                + (_affine(blk.mlp[0]), _affine(blk.mlp[2]))
+            )
+        eps = {blk.norm_kv.eps for blk in g.decoder}
+        if len(eps) != 1:
+            raise ValueError(
+                f"the batch-1 path needs one eps in the decoder's key norms, got {eps}"
+            )
+        self.kv_eps = eps.pop()
+        self.kv = torch.cat([b for b, _ in kv]), torch.cat([w for _, w in kv], 1)
         with torch.no_grad():  # the first layer's queries do not depend on the window
             self.query = g.query_embed(g.query_fourier)
             norm_q, (bq, wq) = self.decoder[0][:2]
@@ -486,15 +565,13 @@ class BatchOnePlan:
                 torch.addmm(bq, F.layer_norm(self.query, *norm_q), wq), 1, self.heads
             )[0]
         self.smooth = _conv(g.smooth, SCAN_BEAMS // cfg.beams_per_query)
-        rows = torch.arange(g.head.out_features).view(cfg.beams_per_query, -1)
-        self.norm_out, self.hit, self.range = (
-            _norm(g.norm_out),
-            _affine(g.head, rows[:, 0]),
-            _affine(g.head, rows[:, 1:].flatten()),
-        )
-        self.bin_centres = g.bin_centres
-        self.pool = head.SCAN_POOL
-        self.cnn, length = [], SCAN_BEAMS // self.pool
+        self.norm_out, self.head = _norm(g.norm_out), _affine(g.head)
+        self.head_shape = (SCAN_BEAMS // cfg.beams_per_query, cfg.beams_per_query, -1)
+        self.bin_centres, self.read = g.bin_centres, BeamReader(g.bin_centres.numpy())
+        # avg_pool1d of both channels, interleaved per beam: (pool x 2, 2)
+        self.pool = np.kron(np.ones((head.SCAN_POOL, 1)), np.eye(2)).astype(np.float32)
+        self.pool /= head.SCAN_POOL
+        self.cnn, length = [], SCAN_BEAMS // head.SCAN_POOL
         for m in head.cnn:
             if isinstance(m, nn.Conv1d):
                 self.cnn.append(_conv(m, length))
@@ -508,7 +585,8 @@ class BatchOnePlan:
         # The CNN's output comes positions first here, channels first in PoseHead.
         cnn_rows = w1[:n_cnn].reshape(c_out, n_cnn // c_out, -1).transpose(0, 1)
         self.mlp_in = (b1, torch.cat([cnn_rows.flatten(0, 1), w1[n_cnn:]]))
-        self._last: tuple[ScanOutput, torch.Tensor] | None = None  # a scan and its channels
+        # The last scan made here, its Beams and pose-head channels: the next step's previous.
+        self._last: tuple[ScanOutput, Beams, np.ndarray] | None = None
 
     def frame_poses(self, motion: np.ndarray) -> np.ndarray:
         """:func:`frame_poses` of one window, ``(k, 3)``: back from the predicted current pose
@@ -545,67 +623,81 @@ class BatchOnePlan:
         f[..., 13] = self.lag[:, None]
         return torch.from_numpy(f.reshape(k * n, N_FEATURES).astype(np.float32))
 
-    def scan(self, state, rng, age, motion) -> ScanOutput:
-        """:class:`ScanGenerator` on one window (numpy, as :meth:`features`)."""
+    def scan(self, state, rng, age, motion) -> tuple[ScanOutput, Beams]:
+        """:class:`ScanGenerator` on one window (numpy, as :meth:`features`) and its
+        :class:`Beams`."""
         x = torch.addmm(self.embed[0], self.features(state, rng, age, motion), self.embed[1])
         for norm1, qkv, out, norm2, ff1, ff2 in self.encoder:
             qkv = torch.addmm(qkv[0], F.layer_norm(x, *norm1), qkv[1])
             x = x + torch.addmm(out[0], _attend(*_heads(qkv, 3, self.heads)), out[1])
-            h = F.gelu(torch.addmm(ff1[0], F.layer_norm(x, *norm2), ff1[1]))
+            h = _gelu(torch.addmm(ff1[0], F.layer_norm(x, *norm2), ff1[1]))
             x = x + torch.addmm(ff2[0], h, ff2[1])
-        q = self.query
-        for i, (norm_q, proj_q, norm_kv, proj_kv, out, norm_mlp, mlp1, mlp2) in enumerate(
-            self.decoder
-        ):
-            kv = torch.addmm(proj_kv[0], F.layer_norm(x, *norm_kv), proj_kv[1])
+        kv = torch.addmm(self.kv[0], F.layer_norm(x, x.shape[1:], eps=self.kv_eps), self.kv[1])
+        q, width = self.query, kv.shape[1] // len(self.decoder)
+        for i, (norm_q, proj_q, out, norm_mlp, mlp1, mlp2) in enumerate(self.decoder):
             if i == 0:
                 qh = self.query_heads
             else:
                 qh = _heads(
                     torch.addmm(proj_q[0], F.layer_norm(q, *norm_q), proj_q[1]), 1, self.heads
                 )[0]
-            q = q + torch.addmm(out[0], _attend(qh, *_heads(kv, 2, self.heads)), out[1])
-            h = F.gelu(torch.addmm(mlp1[0], F.layer_norm(q, *norm_mlp), mlp1[1]))
+            k, v = _heads(kv[:, i * width : (i + 1) * width], 2, self.heads)
+            q = q + torch.addmm(out[0], _attend(qh, k, v), out[1])
+            h = _gelu(torch.addmm(mlp1[0], F.layer_norm(q, *norm_mlp), mlp1[1]))
             q = q + torch.addmm(mlp2[0], h, mlp2[1])
         q = q + _circular_conv(q, self.smooth)
         q = F.layer_norm(q, *self.norm_out)
-        hit = torch.addmm(self.hit[0], q, self.hit[1]).view(1, SCAN_BEAMS)
-        logits = torch.addmm(self.range[0], q, self.range[1]).view(1, SCAN_BEAMS, -1)
-        return ScanOutput(hit, logits, self.bin_centres, torch.softmax(logits, -1))
+        out = torch.addmm(self.head[0], q, self.head[1]).view(self.head_shape)
+        hit, logits = out[..., 0].view(1, SCAN_BEAMS), out[..., 1:].view(1, SCAN_BEAMS, -1)
+        beams = self.read(hit[0].numpy(), logits[0].numpy())
+        return ScanOutput(hit, logits, self.bin_centres), beams
 
-    def channels(self, scan: ScanOutput) -> torch.Tensor:
-        """The pose head's input channels of one scan, positions first: ``(180, 2)`` range and
-        confidence."""
+    def beams(self, scan: ScanOutput) -> Beams:
+        """:class:`Beams` of a batch-1 scan (kept for the last one made here)."""
         if self._last is not None and self._last[0] is scan:
             return self._last[1]
-        mean = torch.matmul(scan.range_probs()[0], self.bin_centres)
-        both = torch.stack([mean / self.max_range, scan.confidence[0]], 1)
-        return both.view(-1, self.pool, 2).mean(1)
+        return self.read(scan.hit_logit[0].numpy(), scan.range_logits[0].numpy())
+
+    def channels(self, scan: ScanOutput, beams: Beams | None = None) -> np.ndarray:
+        """The pose head's input channels of one scan, positions first: ``(180, 2)`` range and
+        confidence (kept for the last scan made here)."""
+        if self._last is not None and self._last[0] is scan:
+            return self._last[2]
+        beams = self.beams(scan) if beams is None else beams
+        both = np.stack([beams.mean / np.float32(self.max_range), beams.confidence], 1)
+        return both.reshape(-1, len(self.pool)) @ self.pool  # (180, pool x 2) @ (pool x 2, 2)
 
     def step(self, state, rng, age, motion, prev: ScanOutput | None) -> FrontendOutput:
         """:meth:`FrontendNet.step` on batch-1 tensors."""
         if state.shape[0] != 1:
             raise ValueError(f"the batch-1 path got a batch of {state.shape[0]}")
-        state, rng, age, motion = (t[0].numpy() for t in (state, rng, age, motion))
+        return self.run(*(t[0].numpy() for t in (state, rng, age, motion)), prev)[0]
+
+    def run(self, state, rng, age, motion, prev: ScanOutput | None) -> tuple[FrontendOutput, Beams]:
+        """:meth:`FrontendNet.step` on one window as numpy arrays (``state/rng/age (K+1, N)``,
+        ``motion (K-1, 3)``), and the current scan's :class:`Beams`."""
         k = self.k
-        cur = self.scan(state[1:], rng[1:], age[1:], motion[1:])
+        cur, beams = self.scan(state[1:], rng[1:], age[1:], motion[1:])
         if prev is None:
-            prev = self.scan(state[:k], rng[:k], age[:k], motion[: k - 2])
-        channels = self.channels(cur)
-        x = torch.cat([self.channels(prev), channels], 1)
-        self._last = (cur, channels)
+            prev, prev_beams = self.scan(state[:k], rng[:k], age[:k], motion[: k - 2])
+            prev_channels = self.channels(prev, prev_beams)
+        else:
+            prev_channels = self.channels(prev)
+        channels = self.channels(cur, beams)
+        self._last = (cur, beams, channels)
+        x = torch.from_numpy(np.concatenate([prev_channels, channels], 1))
         for conv in self.cnn:
-            x = F.gelu(_circular_conv(x, conv))
+            x = _gelu(_circular_conv(x, conv))
         h = torch.cat([x.flatten(), torch.from_numpy(self.raw_window(state, rng, age))])[None]
         for i, (b, w) in enumerate([self.mlp_in, *self.mlp]):
-            h = torch.addmm(b, h, w) if i == len(self.mlp) else F.gelu(torch.addmm(b, h, w))
+            h = torch.addmm(b, h, w) if i == len(self.mlp) else _gelu(torch.addmm(b, h, w))
         out = h[0].numpy()
         chol = np.zeros(9, np.float32)  # 3 x 3, flat
         chol[::4] = np.exp(np.clip(out[3:6], -7.0, 3.0))
         chol[self.tril] = out[6:9]
         mean = torch.from_numpy(out[None, :3] * self.scale_np)
         chol = torch.from_numpy(chol.reshape(1, 3, 3))
-        return FrontendOutput(prev, cur, PoseOutput(mean, chol, self.scale))
+        return FrontendOutput(prev, cur, PoseOutput(mean, chol, self.scale)), beams
 
     def raw_window(self, state: np.ndarray, rng: np.ndarray, age: np.ndarray) -> np.ndarray:
         """The pose MLP's inputs beside the CNN, as :class:`PoseHead` computes them from the

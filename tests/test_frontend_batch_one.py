@@ -7,7 +7,14 @@ import torch
 from egst_graph.config import RingConfig
 from egst_graph.frames import RingGeometry
 from frontend.inference import FrontEnd
-from frontend.model import BatchOnePlan, FrontendNet, PoseOutput, ScanOutput, frame_poses
+from frontend.model import (
+    BatchOnePlan,
+    BeamReader,
+    FrontendNet,
+    PoseOutput,
+    ScanOutput,
+    frame_poses,
+)
 from frontend.synthetic import toy_recording
 from frontend.window import MAX_AGE, N_STATES
 
@@ -93,3 +100,31 @@ def test_the_covariance_is_s_l_lt_s():
     expected = 2.0 * s @ chol[0] @ chol[0].T @ s
     cov = PoseOutput(torch.zeros(1, 3), chol, scale).covariance(2.0)
     assert torch.allclose(cov[0], expected, atol=1e-7)
+
+
+def test_the_beam_reader_reads_a_scan_as_scan_output_does():
+    """Confidence, mean and mode range per beam, with peaks at both end bins, exact ties (the
+    first bin wins, as argmax), a beam without a peak (nan logits: nan mode) and a flat one."""
+    rng = np.random.default_rng(3)
+    centres = (np.arange(50) * 0.1 + 0.05).astype(np.float32)
+    logits = rng.normal(0.0, 3.0, (720, 50)).astype(np.float32)
+    logits[0, 0], logits[1, 49] = 40.0, 40.0  # peaks at the ends: one neighbour
+    logits[2, [7, 30]] = 40.0  # a tie far apart: bin 7's neighbours, not 30's
+    logits[3, :] = 0.0  # flat: the first bin is the peak
+    logits[4, 5] = np.nan
+    hit = rng.normal(0.0, 4.0, 720).astype(np.float32)
+    got = BeamReader(centres)(hit, logits)
+    ref = ScanOutput(
+        torch.from_numpy(hit)[None], torch.from_numpy(logits)[None], torch.from_numpy(centres)
+    )
+    for a, b in (
+        (got.confidence, ref.confidence[0]),
+        (got.mean, ref.mean_range()[0]),
+        (got.mode, ref.mode_range()[0]),
+    ):
+        b = b.numpy()
+        assert np.array_equal(np.isnan(a), np.isnan(b))
+        ok = ~np.isnan(b)
+        assert np.abs(a[ok] - b[ok]).max() < 1e-5
+    assert np.isnan(got.mode[4]) and got.mode[2] == pytest.approx(0.75, abs=1e-4)
+    assert got.mode[3] == pytest.approx(0.1, abs=1e-6)  # (0.05 + 0.15) / 2
