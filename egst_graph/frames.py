@@ -13,6 +13,7 @@ front end's answer safe for the back end (no NaN, no impossible motion), saying 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
@@ -28,6 +29,7 @@ KEPT, READ_TOO_CLOSE, READ_NO_ECHO, READ_INVALID = range(4)
 ABSURD_RANGE = 2.0  # x max_range: a reading beyond it is no "nothing heard" but garbage
 FRAME_TIMEOUT = 1.5  # cycle periods after the previous frame: the next one is cut anyway
 DEAD_AFTER = 2  # frames a sensor missed in a row: no frame waits for it until it reports again
+PD_MARGIN = 1e-9  # x trace: a covariance this far inside positive definite skips eigvalsh
 
 
 def scan_angles(n_beams: int = SCAN_BEAMS) -> np.ndarray:
@@ -347,6 +349,8 @@ def checked_frame(frame: UltrasonicFrame, ring: RingGeometry) -> tuple[Ultrasoni
         )
     if not np.isfinite(frame.stamp):
         raise ValueError(f"frame {frame.index}: stamp {frame.stamp} is not finite")
+    if _all_kept(frame.ranges, ring.min_range, ring.max_range):
+        return frame, []
     ranges, kind = classify_ranges(frame.ranges, ring.min_range, ring.max_range)
     if not kind.any():
         return frame, []
@@ -388,14 +392,17 @@ def check_step(step: FrontendStep, dt: float | None, limits: MotionLimits) -> Fr
             f"motion, covariance), expected {((SCAN_BEAMS,), (SCAN_BEAMS,), (3,), (3, 3))}"
         )
     events = list(step.events)
-    bad = ~(scan > 0) | ~np.isfinite(conf)
-    if bad.any():
+    bad = ~((scan > 0) & np.isfinite(conf))
+    n_bad = int(np.count_nonzero(bad))
+    if n_bad:
         events.append(
-            f"{int(bad.sum())} beam(s) of the generated scan not a positive range or +inf, or "
+            f"{n_bad} beam(s) of the generated scan not a positive range or +inf, or "
             f"without a finite confidence (e.g. {scan[bad][0]:g} m): left out"
         )
-    scan = np.where(bad, np.inf, scan)
-    conf = np.where(bad, 0.0, np.clip(conf, 0.0, 1.0))
+        scan = np.where(bad, np.inf, scan)
+        conf = np.where(bad, 0.0, np.clip(conf, 0.0, 1.0))
+    else:  # (np.where over nothing: a copy, in twice the time)
+        scan, conf = scan.copy(), np.clip(conf, 0.0, 1.0)
     why = _impossible_motion(rel, dt, limits)
     if why is not None:
         events.append(f"front-end motion {why}: taken as no motion, covariance of the fastest one")
@@ -412,11 +419,12 @@ def check_step(step: FrontendStep, dt: float | None, limits: MotionLimits) -> Fr
 
 def _impossible_motion(rel: np.ndarray, dt: float | None, limits: MotionLimits) -> str | None:
     """Why ``rel`` cannot be a motion of ``dt`` seconds within ``limits``, or None."""
-    if not np.all(np.isfinite(rel)):
+    x, y, yaw = rel.tolist()  # (scalars: numpy's per element cost more than the check)
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(yaw)):
         return f"not finite ({rel.tolist()})"
-    if dt is None or not np.isfinite(dt) or dt <= 0:
+    if dt is None or not math.isfinite(dt) or dt <= 0:
         return None
-    dist, turn = float(np.hypot(rel[0], rel[1])), abs(float(se2.wrap(rel[2])))
+    dist, turn = float(np.hypot(x, y)), abs(float(se2.wrap(yaw)))
     if dist > limits.max_speed * dt or turn > limits.max_yaw_rate * dt:
         return (
             f"{dist:.3g} m, {np.degrees(turn):.3g} deg in {dt:.3g} s is beyond "
@@ -425,10 +433,44 @@ def _impossible_motion(rel: np.ndarray, dt: float | None, limits: MotionLimits) 
     return None
 
 
+def _all_kept(ranges: np.ndarray, min_range: float, max_range: float) -> bool:
+    """True only if :func:`classify_ranges` keeps every reading (a frame's few readings, in
+    scalars: a tenth of its time); False: it may not, ask it."""
+    top = min(max_range, ABSURD_RANGE * max_range)
+    return all(
+        not math.isfinite(r) or (r > 0 and min_range <= r <= top)
+        for r in np.asarray(ranges, float).ravel().tolist()
+    )
+
+
 def _positive_definite(cov: np.ndarray) -> bool:
+    """The rule: finite, and the smallest eigenvalue (``eigvalsh``) of its symmetric part > 0."""
+    sym = 0.5 * (cov + cov.T)
+    if _clearly_positive_definite(sym.tolist()):
+        return True
     if not np.all(np.isfinite(cov)):
         return False
-    return bool(np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() > 0)
+    return bool(np.linalg.eigvalsh(sym).min() > 0)
+
+
+def _clearly_positive_definite(s: list[list[float]]) -> bool:
+    """True only if the symmetric 3 x 3 ``s`` minus ``PD_MARGIN`` x its trace on the diagonal
+    has positive LDL^T pivots (in scalars: a tenth of ``eigvalsh``'s time). Then its smallest
+    eigenvalue is above about ``PD_MARGIN`` x its norm, far beyond ``eigvalsh``'s round-off
+    (some 1e-15 x the norm): ``eigvalsh`` finds it positive too. False (nan and inf included):
+    not certain, :func:`_positive_definite` asks ``eigvalsh``."""
+    (a, b, c), (_, d, e), (_, _, f) = s
+    m = PD_MARGIN * (a + d + f)
+    if not m > 0:  # also nan
+        return False
+    p0 = a - m
+    if not p0 > 0:
+        return False
+    p1 = d - m - b * b / p0
+    if not p1 > 0:
+        return False
+    g = e - b * c / p0
+    return f - m - c * c / p0 - g * g / p1 > 0  # (g * g: ** 2 raises on overflow)
 
 
 class FrontEndLike(Protocol):

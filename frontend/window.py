@@ -13,8 +13,6 @@ window (FEASIBILITY: the sweep of the cones over the scene is what holds the inf
 
 from __future__ import annotations
 
-from collections import deque
-
 import numpy as np
 
 from egst_graph.frames import UltrasonicFrame
@@ -31,14 +29,14 @@ def encode_readings(
     ranges = np.asarray(ranges, np.float64)
     ages = np.asarray(ages, np.float64)
     state = np.full(ranges.shape, INVALID, np.int8)
-    state[np.isposinf(ranges)] = NO_ECHO
-    state[np.isneginf(ranges)] = TOO_CLOSE
+    state[ranges == np.inf] = NO_ECHO  # (== : a third of isposinf's time on a frame)
+    state[ranges == -np.inf] = TOO_CLOSE
     echo = np.isfinite(ranges)
     state[echo] = ECHO
-    missing = ~(ages <= MAX_AGE)  # never reported (stamp -inf), dead, or a nan stamp
-    state[missing] = MISSING
-    rng = np.where(echo & ~missing, ranges, 0.0)
-    age = np.where(missing, MAX_AGE, np.clip(ages, 0.0, MAX_AGE))
+    present = ages <= MAX_AGE  # not: never reported (stamp -inf), dead, or a nan stamp
+    state[~present] = MISSING
+    rng = np.where(echo & present, ranges, 0.0)
+    age = np.where(present, np.clip(ages, 0.0, MAX_AGE), MAX_AGE)
     return state, rng.astype(np.float32), age.astype(np.float32)
 
 
@@ -54,11 +52,19 @@ class Window:
             raise ValueError(f"window size must be at least 3 frames (K >= 2), got {size}")
         self.size = size
         self.n_sensors = n_sensors
+        # rows oldest first, per row the next push overwrites
+        self._oldest_first = [np.roll(np.arange(size), -k) for k in range(size)]
         self.reset()
 
     def reset(self) -> None:
-        # per frame: state, range, age, and the motion into it (zero until known)
-        self._frames: deque[list[np.ndarray]] = deque(maxlen=self.size)
+        # The network input as a ring of rows: a push overwrites the oldest row, arrays() reads
+        # them oldest first (no rebuild per frame); rows never pushed are missing, motion zero.
+        self._held = 0  # frames pushed since the reset, up to size
+        self._next = 0  # the row the next push overwrites: the oldest
+        self._state = np.full((self.size, self.n_sensors), MISSING, np.int8)
+        self._range = np.zeros((self.size, self.n_sensors), np.float32)
+        self._age = np.full((self.size, self.n_sensors), MAX_AGE, np.float32)
+        self._motion = np.zeros((self.size, 3), np.float32)  # into each frame, zero until known
 
     def push(self, frame: UltrasonicFrame) -> None:
         if len(frame.ranges) != self.n_sensors:
@@ -66,24 +72,28 @@ class Window:
                 f"frame {frame.index} has {len(frame.ranges)} readings, "
                 f"the window expects {self.n_sensors} sensors"
             )
-        self._frames.append([*encode_readings(frame.ranges, frame.ages), np.zeros(3, np.float32)])
+        row = self._next
+        self._state[row], self._range[row], self._age[row] = encode_readings(
+            frame.ranges, frame.ages
+        )
+        self._motion[row] = 0.0
+        self._next = (row + 1) % self.size
+        self._held = min(self._held + 1, self.size)
 
     def set_motion(self, motion: np.ndarray) -> None:
         """The motion from the previous frame into the newest one."""
-        if len(self._frames) < 2:
+        if self._held < 2:
             return  # the first frame has no previous one: nothing to compensate with
-        self._frames[-1][3] = np.asarray(motion, np.float32)
+        self._motion[self._next - 1] = motion  # the newest row (-1: the last)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """state/range/age ``(size, N)`` oldest first (missing frames padded at the front) and
-        ``motion (size - 2, 3)``: the known motions between frames 0..size-2."""
-        pad = self.size - len(self._frames)
-        state = np.full((self.size, self.n_sensors), MISSING, np.int8)
-        rng = np.zeros((self.size, self.n_sensors), np.float32)
-        age = np.full((self.size, self.n_sensors), MAX_AGE, np.float32)
-        into = np.zeros((self.size, 3), np.float32)
-        for i, (s, r, a, m) in enumerate(self._frames):
-            state[pad + i], rng[pad + i], age[pad + i], into[pad + i] = s, r, a, m
-        if pad < self.size:
-            into[pad] = 0.0  # the oldest frame held: the motion into it leads out of the window
-        return {"state": state, "range": rng, "age": age, "motion": into[1:-1]}
+        ``motion (size - 2, 3)``: the known motions between frames 0..size-2 (the motion into
+        the oldest frame leads out of the window; into the first one pushed, it is zero)."""
+        rows = self._oldest_first[self._next]
+        return {
+            "state": self._state[rows],
+            "range": self._range[rows],
+            "age": self._age[rows],
+            "motion": self._motion[rows[1:-1]],
+        }

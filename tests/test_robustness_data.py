@@ -327,18 +327,19 @@ def test_a_front_end_that_answers_nan_once_does_not_freeze_the_run(one_thread):
     rec, _ = toy_recording(3, 6.0)
     frames = rec.frames()
     front = FrontEnd.load(None)
-    real = front.net.step
+    real = front._plan.run  # the batch-1 path FrontEnd.step takes
 
     def nan_at_frame_5(*args):
-        out = real(*args)
+        out, beams = real(*args)
         if nan_at_frame_5.calls == 5:
             out.pose.mean[:] = float("nan")
             out.cur.hit_logit[:] = float("nan")
+            beams.confidence[:] = float("nan")  # as the plan reads it from those logits
         nan_at_frame_5.calls += 1
-        return out
+        return out, beams
 
     nan_at_frame_5.calls = 0
-    front.net.step = nan_at_frame_5
+    front._plan.run = nan_at_frame_5
     steps = [front.step(f) for f in frames]
     assert np.array_equal(steps[5].rel_pose, np.zeros(3)) and steps[5].events
     assert np.all(np.isposinf(steps[5].scan)) and np.all(steps[5].confidence == 0)
