@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from backend.occupancy import OccupancyGrid
+from backend.pose_graph import PoseGraph, chi2_ppf
 from egst_graph import se2
 from egst_graph.io.outputs import OutputError, read_tum
 from egst_graph.signals import Stop
@@ -347,3 +348,19 @@ def test_the_heading_agreement_is_taken_over_the_last_matches_only():
     odo = lidar_baseline.ScanToMapOdometry(cfg)
     odo.yaw_disagreement.extend([np.radians(5.0)] * 30 + [np.radians(0.1)] * 10)
     assert odo._odometry_weights()[1] == pytest.approx(cfg.odometry_prior_weights[1])
+
+
+def test_a_loop_is_measured_against_both_poses_marginals():
+    graph = PoseGraph(incremental=True)
+    graph.add_pose(0, np.zeros(3))
+    graph.add_prior(0, np.zeros(3), np.diag([0.01, 0.01, 1e-8]))
+    graph.add_pose(1, np.array([2.0, 0.0, 0.0]))
+    graph.add_between(0, 1, np.array([2.0, 0.0, 0.0]), np.diag([0.04, 0.04, 1e-8]))
+    graph.update()
+    loop_cov = np.diag([0.01, 0.01, 1e-4])
+    # 0.3 m along x against x variances 0.01 (pose 0) + 0.05 (pose 1) + 0.01 (the loop)
+    m2 = lidar_baseline.loop_disagreement(graph, 0, 1, np.array([2.3, 0.0, 0.0]), loop_cov)
+    assert m2 == pytest.approx(0.09 / 0.07, rel=1e-3)
+    # a loop 4.9 m off, as the Infinite Corridor's aliases were, is far beyond the 99 % gate (11.3)
+    far = lidar_baseline.loop_disagreement(graph, 0, 1, np.array([6.9, 0.0, 0.0]), loop_cov)
+    assert far > chi2_ppf(BaselineConfig().loop_gate, 3) > m2

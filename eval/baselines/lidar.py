@@ -13,7 +13,7 @@ One scan's path through the code:
 3. **Loop closure**: every ``loop_every`` scans, the finished submaps near the current estimate
    (not the latest two) are candidates; the scan is matched against each with a wider correlative
    search plus ICP, and accepted when enough of its points land on the submap (registration
-   fitness). An accepted match is a robust (Cauchy) loop factor between the submap's anchor scan
+   fitness) and it agrees with the graph within the two poses' uncertainty. An accepted match is a robust (Cauchy) loop factor between the submap's anchor scan
    and this scan.
 4. **Pose graph** (``backend.pose_graph.PoseGraph``, GTSAM ``Pose2``, iSAM2, a batch solve at the
    end): one pose per scan, odometry factors between consecutive scans, loop factors.
@@ -40,7 +40,7 @@ from scipy.spatial import cKDTree
 
 from backend.loop_closure import Loop
 from backend.occupancy import OccupancyGrid
-from backend.pose_graph import PoseGraph
+from backend.pose_graph import PoseGraph, chi2_ppf
 from backend.scan_to_map import planar_xyz
 from egst_graph import se2
 from egst_graph.config import _Section
@@ -175,6 +175,16 @@ class BaselineConfig(_Section):
     )
     loop_fitness: float = Field(
         0.70, gt=0.0, le=1.0, description="fraction of points within 0.10 m of the submap"
+    )
+    loop_gate: float = Field(
+        0.99,
+        gt=0.0,
+        lt=1.0,
+        description="chi-square acceptance probability (3 dof) of a loop's disagreement with the "
+        "graph, against its covariance plus both poses' marginals (their correlation left out, "
+        "so the gate errs towards taking a loop). Infinite Corridor, every 2nd scan: the two "
+        "loops 4.9 m off scored 235 and 28, the other 67 at most 3.3, the first ones after "
+        "4-5 m of drift among them",
     )
     odom_sigmas: tuple[float, float] = Field(
         (0.02, 0.008),
@@ -810,6 +820,7 @@ def _close_loops(
     candidates.sort(key=lambda c: c[0])
     source = downsample(points, 1.5 * cfg.voxel_size)
     probe = match_points(source, cfg.match_range)
+    gate = chi2_ppf(cfg.loop_gate, 3)
     found = []
     registration = get_registration(_kiss_config(cfg))
     for _, s in candidates[: cfg.loop_candidates]:
@@ -826,9 +837,19 @@ def _close_loops(
         pose = peaks[0][2]
         pose = polish(registration, source, s.voxels(cfg), pose, cfg)
         fit, rms = fitness(source, pose, s)
-        if fit >= cfg.loop_fitness:
+        if fit >= cfg.loop_fitness and loop_disagreement(graph, s.anchor, k, pose, cov) <= gate:
             found.append(Loop(s.anchor, k, pose, cov, fit, rms, None))
     return found
+
+
+def loop_disagreement(graph: PoseGraph, i: int, j: int, rel: np.ndarray, cov: np.ndarray) -> float:
+    """Squared Mahalanobis distance of the loop ``rel`` (pose j in pose i's frame, covariance
+    ``cov``) from the graph's estimate, with both poses' marginals: pose i's carried into j's
+    frame, their correlation left out (it would shrink the sum)."""
+    pred = se2.between(graph.pose(i), graph.pose(j))
+    d = se2.log(se2.between(pred, rel))
+    s = se2.propagate(graph.marginal_covariance(i), pred, graph.marginal_covariance(j) + cov)
+    return float(d @ np.linalg.solve(s, d))
 
 
 def _ambiguous(peaks: list[tuple[float, float, np.ndarray]], cfg: BaselineConfig) -> bool:
