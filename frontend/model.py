@@ -360,13 +360,10 @@ class FrontendNet(nn.Module):
         age: torch.Tensor,
         motion: torch.Tensor,
         prev: ScanOutput | None,
-        plan: BatchOnePlan | None = None,
     ) -> FrontendOutput:
         """Inference: the previous scan is the one generated at the previous step (the same
-        window and motions, so the same numbers), so only the current scan is generated.
-        With a ``plan`` (batch 1 only), the same computation through it."""
-        if plan is not None:
-            return plan.step(state, rng, age, motion, prev)
+        window and motions, so the same numbers), so only the current scan is generated
+        (:class:`BatchOnePlan` computes the same for one window in fewer ops)."""
         prev, cur = self.scans(state, rng, age, motion, prev)
         return FrontendOutput(prev, cur, self.pose_head(prev, cur, state, rng, age))
 

@@ -51,10 +51,10 @@ def test_the_plan_steps_like_the_network(tiny_model_config, k):
     with torch.inference_mode():
         # No previous scan (generated from the window), then the one the plan kept.
         x = random_window(rng, k, 12)
-        ref, fast = net.step(*x, None), net.step(*x, None, plan)
+        ref, fast = net.step(*x, None), plan.step(*x, None)
         assert_same_step(fast, ref, atol=1e-5)
         x = random_window(rng, k, 12)
-        assert_same_step(net.step(*x, fast.cur, plan), net.step(*x, ref.cur), atol=1e-5)
+        assert_same_step(plan.step(*x, fast.cur), net.step(*x, ref.cur), atol=1e-5)
 
 
 @pytest.mark.parametrize("k", [2, 3, 4, 6])
