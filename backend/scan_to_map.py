@@ -80,7 +80,8 @@ class ScanToMapConfig(_Section):
         le=100,
         description="the newest scans kept out of the local map a frame registers against: "
         "consecutive generated scans share K - 1 of their windows' readings (K = 3 shipped), so "
-        "their errors agree and a match to them falls short of the motion",
+        "their errors are the frame's own. Validation recordings, wheel + gyro + learned, mean "
+        "ATE simulated / real: 0.070 / 0.408 m with 0, 0.068 / 0.282 m with 2 (README)",
     )
 
 

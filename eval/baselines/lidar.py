@@ -13,8 +13,8 @@ One scan's path through the code:
 3. **Loop closure**: every ``loop_every`` scans, the finished submaps near the current estimate
    (not the latest two) are candidates; the scan is matched against each with a wider correlative
    search plus ICP, and accepted when enough of its points land on the submap (registration
-   fitness) and it agrees with the graph within the two poses' uncertainty. An accepted match is a robust (Cauchy) loop factor between the submap's anchor scan
-   and this scan.
+   fitness) and it agrees with the graph within the two poses' uncertainty. An accepted match is
+   a robust (Cauchy) loop factor between the submap's anchor scan and this scan.
 4. **Pose graph** (``backend.pose_graph.PoseGraph``, GTSAM ``Pose2``, iSAM2, a batch solve at the
    end): one pose per scan, odometry factors between consecutive scans, loop factors.
 5. **Map** (``backend.occupancy.OccupancyGrid``): every scan integrated at its optimised pose.
@@ -182,9 +182,9 @@ class BaselineConfig(_Section):
         lt=1.0,
         description="chi-square acceptance probability (3 dof) of a loop's disagreement with the "
         "graph, against its covariance plus both poses' marginals (their correlation left out, "
-        "so the gate errs towards taking a loop). Infinite Corridor, every 2nd scan: the two "
-        "loops 4.9 m off scored 235 and 28, the other 67 at most 3.3, the first ones after "
-        "4-5 m of drift among them",
+        "so the gate errs towards taking a loop). On the five CARMEN logs the 11 loops over 1 m "
+        "off the corrected poses scored 190-498, the 358 within 1 m at most 7.0 (the first ones "
+        "after 4-5 m of drift among them)",
     )
     odom_sigmas: tuple[float, float] = Field(
         (0.02, 0.008),
