@@ -847,9 +847,8 @@ def loop_disagreement(graph: PoseGraph, i: int, j: int, rel: np.ndarray, cov: np
     ``cov``) from the graph's estimate, with both poses' marginals: pose i's carried into j's
     frame, their correlation left out (it would shrink the sum)."""
     pred = se2.between(graph.pose(i), graph.pose(j))
-    d = se2.log(se2.between(pred, rel))
     s = se2.propagate(graph.marginal_covariance(i), pred, graph.marginal_covariance(j) + cov)
-    return float(d @ np.linalg.solve(s, d))
+    return float(se2.nees(pred[None], s[None], np.asarray(rel)[None])[0])
 
 
 def _ambiguous(peaks: list[tuple[float, float, np.ndarray]], cfg: BaselineConfig) -> bool:
