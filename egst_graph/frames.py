@@ -435,10 +435,10 @@ def _impossible_motion(rel: np.ndarray, dt: float | None, limits: MotionLimits) 
 
 def _all_kept(ranges: np.ndarray, min_range: float, max_range: float) -> bool:
     """True only if :func:`classify_ranges` keeps every reading (a frame's few readings, in
-    scalars: a tenth of its time); False: it may not, ask it."""
-    top = min(max_range, ABSURD_RANGE * max_range)
+    scalars: a tenth of its time); False: it may not, ask it. A finite reading is kept only
+    within [min_range, max_range]: beyond it, it is read as no echo or as invalid."""
     return all(
-        not math.isfinite(r) or (r > 0 and min_range <= r <= top)
+        not math.isfinite(r) or (r > 0 and min_range <= r <= max_range)
         for r in np.asarray(ranges, float).ravel().tolist()
     )
 
