@@ -577,8 +577,7 @@ class Mapper:
         """Add ``pose`` (a fix of frame k in the map) as a between factor from k-1 if it agrees with
         the odometry within ``threshold`` (squared Mahalanobis distance)."""
         measured = se2.between(prev, pose)
-        d = se2.log(se2.between(rel, measured))
-        m2 = float(d @ np.linalg.solve(rel_cov + cov, d))
+        m2 = float(se2.nees(rel[None], (rel_cov + cov)[None], measured[None])[0])
         if not np.isfinite(m2) or m2 > threshold:
             return False
         self.graph.add_between(k - 1, k, measured, cov)
@@ -681,8 +680,8 @@ class Mapper:
         else:
             self.graph.add_loop(i, j, rel, cov, "cauchy", lp.kernel_width)
         self.graph.update()
-        d = se2.log(se2.between(rel, se2.between(self.pose_of(i), self.graph.pose(j))))
-        m2 = float(d @ np.linalg.solve(cov, d))
+        now = se2.between(self.pose_of(i), self.graph.pose(j))
+        m2 = float(se2.nees(rel[None], cov[None], now[None])[0])
         if m2 > chi2_ppf(0.99, 3):
             self.counters.loops_rejected += 1
             events.append(
