@@ -271,7 +271,7 @@ class Mapper:
         self.echo = EchoModel(geometry, c.echo)
         self.anchor = Anchor(geometry, c.anchor)
         self.loops = LoopCloser(c.loops, self.matcher, geometry.max_range)
-        self.grid = OccupancyGrid(c.grid.resolution, max_extent=c.grid.max_extent)
+        self.grid = c.grid.new_grid()
         self._integrated_at: list[
             np.ndarray
         ] = []  # the pose each frame's scan went into the grid at
@@ -294,7 +294,7 @@ class Mapper:
             0  # frames before it are frozen: their poses here, their scans in _frozen_grid
         )
         self._frozen = Rows(3)  # x, y, yaw of each frozen frame
-        self._frozen_grid = OccupancyGrid(c.grid.resolution, max_extent=c.grid.max_extent)
+        self._frozen_grid = c.grid.new_grid()
         self._to_freeze: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = (
             deque()
         )  # (pose, ranges, conf)

@@ -58,6 +58,12 @@ class GridConfig(_Section):
         description="m short of a hit where clearing stops "
         "(about twice the scan's range noise, so noisy walls are not cleared)",
     )
+    hit_logodds: float = Field(
+        0.85, gt=0.0, le=4.0, description="log-odds a confident hit adds to its cell"
+    )
+    free_logodds: float = Field(
+        -0.4, ge=-4.0, lt=0.0, description="log-odds a confident beam adds to a cell it crosses"
+    )
     evidence: Literal["scans", "echoes", "both"] = Field(
         "scans",
         description="what the output map (map.pgm) is built from at the final estimate: the "
@@ -73,6 +79,15 @@ class GridConfig(_Section):
         description="evidence both: the weight of the scans' log-odds in the forward map's prior "
         "(1: only this weight was measured)",
     )
+
+    def new_grid(self) -> "OccupancyGrid":
+        """An empty grid of this section's cells and log-odds updates."""
+        return OccupancyGrid(
+            self.resolution,
+            max_extent=self.max_extent,
+            l_occ=self.hit_logodds,
+            l_free=self.free_logodds,
+        )
 
     @model_validator(mode="after")
     def _bounded(self) -> "GridConfig":
