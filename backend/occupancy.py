@@ -59,10 +59,20 @@ class GridConfig(_Section):
         "(about twice the scan's range noise, so noisy walls are not cleared)",
     )
     hit_logodds: float = Field(
-        0.85, gt=0.0, le=4.0, description="log-odds a confident hit adds to its cell"
+        0.5,
+        gt=0.0,
+        le=4.0,
+        description="log-odds a confident hit adds to its cell: two hits make it occupied (p 0.73), "
+        "one does not (0.62 < 0.65). A hit weighs five crossings, the ratio of Cartographer's 2-D "
+        "defaults (hit 0.55, miss 0.49: +0.20 / -0.04); chosen on the validation recordings "
+        "(README 'The map's log-odds')",
     )
     free_logodds: float = Field(
-        -0.4, ge=-4.0, lt=0.0, description="log-odds a confident beam adds to a cell it crosses"
+        -0.1,
+        ge=-4.0,
+        lt=0.0,
+        description="log-odds a confident beam adds to a cell it crosses: weak, because a generated "
+        "scan's blurred ranges overshoot walls and would clear them (0.85 / -0.4 before)",
     )
     evidence: Literal["scans", "echoes", "both"] = Field(
         "scans",

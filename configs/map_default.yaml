@@ -129,8 +129,9 @@ grid:                     # the occupancy map (SPEC section 3)
   max_range: 5.0          # m
   free_beyond: false      # a confident "nothing within range" beam clears up to max_range
   free_margin: 0.25       # m short of a hit where clearing stops (about twice the scan's range noise)
-  hit_logodds: 0.85       # log-odds a confident hit adds to its cell
-  free_logodds: -0.4      # log-odds a confident beam adds to each cell it crosses
+  hit_logodds: 0.5        # log-odds a confident hit adds to its cell: two hits make it occupied
+  free_logodds: -0.1      # log-odds a confident beam adds to each cell it crosses (a hit weighs five, as in
+                          # Cartographer's 2-D defaults; README "The map's log-odds")
   evidence: scans         # scans | echoes | both: what map.pgm is built from at the final estimate (README
                           # "Mapping evidence": paper-room 300001 F1 at the true poses 0.476 / 0.623 / 0.519, but
                           # full-fused 0.450 / 0.442 / 0.443 and real Intel full-fused 0.462 / 0.327: with pose error

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import yaml
 
-from backend.occupancy import OccupancyGrid, read_pgm
+from backend.occupancy import GridConfig, OccupancyGrid, read_pgm
 
 
 def _wall_scan(distance: float, n: int = 181):
@@ -117,3 +117,26 @@ def test_free_margin_stops_clearing_short_of_the_hit():
     assert cleared_plain.all()  # up to the cell before the hit
     assert cleared_kept[x < 1.7].all() and not cleared_kept[x > 1.7].any()  # 0.3 m short of it
     assert np.allclose(kept.occupied_points(0.6), [[2.025, 0.025]])
+
+
+def test_the_mappers_grid_needs_two_hits_and_outweighs_overshooting_beams():
+    """GridConfig's log-odds (0.5 / -0.1): one hit leaves the cell below occupied, two make it
+    occupied; three hits and five beams through it (a blurred wall) keep it occupied, where the
+    classical 0.85 / -0.4 clears it (0.85 x 3 - 0.4 x 5 = 0.55: p 0.63 < 0.65)."""
+    wall = np.array([[2.025, 0.025]])
+    one_beam = (np.array([2.0]), np.zeros(1))
+    through = (np.array([3.0]), np.zeros(1))  # overshoots the wall cell at 2.0-2.05 m
+
+    def occupied(grid, hits, crossings):
+        for _ in range(hits):
+            grid.integrate(np.zeros(3), *one_beam, max_range=5.0)
+        for _ in range(crossings):
+            grid.integrate(np.zeros(3), *through, max_range=5.0)
+        cell = grid.cells(wall)[0]
+        return grid.probabilities()[cell[0], cell[1]] >= 0.65
+
+    cfg = GridConfig()
+    assert not occupied(cfg.new_grid(), 1, 0)
+    assert occupied(cfg.new_grid(), 2, 0)
+    assert occupied(cfg.new_grid(), 3, 5)
+    assert not occupied(OccupancyGrid(0.05, l_occ=0.85, l_free=-0.4), 3, 5)
