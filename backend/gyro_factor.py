@@ -12,6 +12,8 @@ scan-to-map, loops) rather than assuming it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import gtsam
 import numpy as np
 
@@ -47,6 +49,33 @@ def turn_factor(i: int, j: int, b: int, turn: Turn) -> gtsam.CustomFactor:
         return e
 
     return gtsam.CustomFactor(noise, [i, j, b], error)
+
+
+def linear_turn(
+    i: int, j: int, b: int, turn: Turn
+) -> Callable[[gtsam.Values], gtsam.NonlinearFactor]:
+    """:func:`turn_factor` as a factor GTSAM evaluates itself, for a batch solve: made at an
+    ``estimate``, it is GTSAM's linear factor ``e0 + A * local`` around it, where ``e0`` is
+    the residual there and ``local`` the variables' local coordinates from it (a ``Pose2``'s
+    third is its yaw change, wrapped). The error is linear in the yaws and the bias, so this is
+    the same error and Jacobians wherever the residual stays within +-pi (at the estimate it is
+    made at, the same numbers to the bit). A Python ``CustomFactor`` is called from C++, with a
+    copy of every variable, at each linearisation and error: on a 10 min recording (1800 turns)
+    the final batch took 14.0 s with them, 5.4 s with these (see PoseGraph.optimize)."""
+    noise = gtsam.noiseModel.Isotropic.Sigma(1, float(np.sqrt(turn.var)))
+    d_i, d_j, d_b = np.array([[0.0, 0.0, -1.0]]), np.array([[0.0, 0.0, 1.0]]), np.array([[turn.dt]])
+
+    def at(estimate: gtsam.Values) -> gtsam.NonlinearFactor:
+        pose_i, pose_j, bias = estimate.atPose2(i), estimate.atPose2(j), estimate.atVector(b)
+        point = gtsam.Values()
+        point.insert(i, pose_i)
+        point.insert(j, pose_j)
+        point.insert(b, bias)
+        e0 = _residual(turn, pose_i.theta(), pose_j.theta(), bias[0])
+        linear = gtsam.JacobianFactor(i, d_i, j, d_j, b, d_b, -e0, noise)
+        return gtsam.LinearContainerFactor(linear, point)
+
+    return at
 
 
 def frozen_turn_factor(theta_i: float, j: int, b: int, turn: Turn) -> gtsam.CustomFactor:

@@ -42,7 +42,14 @@ from pydantic import Field
 from backend.anchor import Anchor, AnchorConfig
 from backend.echo_factor import EchoConfig, EchoModel
 from backend.forward_map import ForwardMapConfig, forward_map_of_stream
-from backend.gyro_factor import bias_key, bias_prior, bias_walk, freeze_turn, turn_factor
+from backend.gyro_factor import (
+    bias_key,
+    bias_prior,
+    bias_walk,
+    freeze_turn,
+    linear_turn,
+    turn_factor,
+)
 from backend.loop_closure import LoopCloser, LoopConfig
 from backend.motion import (
     Gyro,
@@ -463,6 +470,7 @@ class Mapper:
         g.add_factor(
             turn_factor(i, j, b, turn),
             freeze=freeze_turn(i, j, b, turn),
+            native=linear_turn(i, j, b, turn),
         )
 
     def _segment(self, stamp: float) -> int:

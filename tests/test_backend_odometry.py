@@ -1,21 +1,24 @@
 """Wheel odometry and gyro between frames, the gyro's bias factor, and their fusion in the mapper:
 known answers on hand-made streams and hand-checked graphs, then a simulated recording."""
 
+import gtsam
 import numpy as np
 import pytest
 
-from backend.gyro_factor import bias_key, bias_prior, freeze_turn, turn_factor
+from backend.gyro_factor import bias_key, bias_prior, freeze_turn, linear_turn, turn_factor
 from backend.mapper import Mapper, MapperConfig
 from backend.motion import (
     Gyro,
     GyroConfig,
     Motion,
+    Turn,
     WheelConfig,
     WheelOdometry,
     fuse,
     inflate,
 )
 from backend.pose_graph import PoseGraph, key
+from egst_graph import se2
 from egst_graph.config import SimConfig, build
 from egst_graph.frames import ImuStream, OdomStream
 from egst_graph.pipeline import build_mapper
@@ -142,7 +145,8 @@ def test_turn_factor_estimates_the_bias_from_a_standstill():
         gyro = Gyro.from_stream(_imu(turn_rate, bias, 1e-8, seconds=1.0), gyro_cfg)
         turn = gyro.turn(0.0, dt)[0]
         g.add_pose(k, g.pose(k - 1))
-        g.add_factor(turn_factor(key(k - 1), key(k), b, turn))
+        i, j = key(k - 1), key(k)
+        g.add_factor(turn_factor(i, j, b, turn), native=linear_turn(i, j, b, turn))
         if k <= 10:
             g.add_between(k - 1, k, np.zeros(3), np.eye(3) * 1e-8)
         else:
@@ -150,6 +154,66 @@ def test_turn_factor_estimates_the_bias_from_a_standstill():
     g.optimize()
     assert g.vector(b)[0] == pytest.approx(bias, abs=1e-4)
     assert g.pose(11)[2] == pytest.approx(1.0, abs=2e-3)
+
+
+def test_turn_factor_and_its_native_stand_in_by_hand():
+    """Poses at yaw 3.1 and -3.05 (the turn crosses +-pi), bias 0.01, measured 0.3 over 0.5 s,
+    sigma 0.01: e = wrap(-6.15) - (0.3 - 0.005), whitened by 1/0.01, Jacobians -1 and +1 on
+    the yaws and dt on the bias; the same from the Python factor, its frozen form (pose i at
+    3.1), and the native stand-in made at another estimate (3.0, -2.9, bias 0.02)."""
+    i, j, b = key(1), key(2), bias_key(0)
+    turn = Turn(measured=0.3, dt=0.5, var=1e-4)
+
+    def values(yaw_i: float, yaw_j: float, bias: float) -> gtsam.Values:
+        v = gtsam.Values()
+        v.insert(i, gtsam.Pose2(1.0, 2.0, yaw_i))
+        v.insert(j, gtsam.Pose2(1.1, 2.0, yaw_j))
+        v.insert(b, np.array([bias]))
+        return v
+
+    here = values(3.1, -3.05, 0.01)
+    e = (-6.15 + 2 * np.pi) - (0.3 - 0.01 * 0.5)
+    native = linear_turn(i, j, b, turn)(values(3.0, -2.9, 0.02))
+    for factor in (turn_factor(i, j, b, turn), native):
+        assert factor.error(here) == pytest.approx(0.5 * (e / 0.01) ** 2, rel=1e-12)
+        a, rhs = factor.linearize(here).jacobian()
+        assert rhs == pytest.approx([-e / 0.01], rel=1e-12)
+        assert a == pytest.approx(np.array([[0, 0, -1, 0, 0, 1, 0.5]]) / 0.01)
+    a, rhs = freeze_turn(i, j, b, turn)(here, {i}).linearize(here).jacobian()
+    assert rhs == pytest.approx([-e / 0.01], rel=1e-12)
+    assert a == pytest.approx(np.array([[0, 0, 1, 0.5]]) / 0.01)
+
+
+def test_batch_with_native_stand_ins_is_the_python_factors_to_the_bit():
+    """A turning loop (its heading crosses +-pi) with wheels, gyro turns with a bias and a loop
+    closure: the batch solved through the stand-ins gives exactly the poses and bias of the
+    batch over the Python factors (the stand-ins are made again at every iterate)."""
+    solved = []
+    for native in (False, True):
+        g = PoseGraph(incremental=True)
+        b = bias_key(0)
+        g.add_vector(b, np.zeros(1))
+        g.add_factor(bias_prior(b, sigma=0.05))
+        g.add_pose(0, np.zeros(3))
+        g.add_prior(0, np.zeros(3), np.eye(3) * 1e-8)
+        gyro = Gyro.from_stream(_imu(0.4, 0.02, 1e-8, seconds=30.0), GyroConfig())
+        noise = np.random.default_rng(7)
+        for k in range(1, 40):
+            step = np.array([0.3, 0.0, 0.2]) + noise.normal(0, [0.02, 0.02, 0.05])
+            g.add_pose(k, se2.compose(g.pose(k - 1), step))
+            g.add_between(k - 1, k, step, np.diag([4e-4, 4e-4, 2.5e-3]))
+            turn = gyro.turn(0.5 * (k - 1), 0.5 * k)[0]
+            i, j = key(k - 1), key(k)
+            stand_in = linear_turn(i, j, b, turn) if native else None
+            g.add_factor(turn_factor(i, j, b, turn), native=stand_in)
+            g.update()
+        g.add_loop(0, 31, np.array([0.0, 0.0, 0.2]), np.eye(3) * 1e-3)
+        g.optimize()
+        solved.append((g.estimate(), g.vector(b)))
+    (poses, bias), (native_poses, native_bias) = solved
+    assert np.abs(np.diff(poses[:, 2])).max() > np.pi  # the heading wrapped
+    assert np.array_equal(poses, native_poses)
+    assert np.array_equal(bias, native_bias)
 
 
 def test_a_window_freezes_gyro_factors_and_keeps_the_estimate():
