@@ -74,22 +74,42 @@ def _build(points, cell):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def _nearest(points, x0, y0, nx, ny, start, order, cell, queries, bound):  # pragma: no cover
+    """The nearest point within ``bound`` of each query, -1 where none is. Ties at exactly the
+    same distance go to the point first in bucket order (bucket ``ix * ny + iy``, then the
+    points' own order), as a scan of the buckets in that order finds it. The query's own
+    bucket is read first, and a bucket farther than the best distance so far is skipped."""
     out = np.full(len(queries), -1, np.int64)
     reach = int(math.ceil(bound / cell))
+    margin = 1e-6 * cell  # a bucket's points lie inside its square up to rounding
     for j in range(len(queries)):
         qx, qy = queries[j, 0], queries[j, 1]
         cx = int(math.floor((qx - x0) / cell))
         cy = int(math.floor((qy - y0) / cell))
-        best = bound * bound
-        for gx in range(max(cx - reach, 0), min(cx + reach, nx - 1) + 1):
-            for gy in range(max(cy - reach, 0), min(cy + reach, ny - 1) + 1):
-                b = gx * ny + gy
-                for s in range(start[b], start[b + 1]):
-                    i = order[s]
-                    dx, dy = points[i, 0] - qx, points[i, 1] - qy
-                    d = dx * dx + dy * dy
-                    if d < best:
-                        best, out[j] = d, i
+        best, best_s = bound * bound, -1
+        lo_x, hi_x = max(cx - reach, 0), min(cx + reach, nx - 1)
+        lo_y, hi_y = max(cy - reach, 0), min(cy + reach, ny - 1)
+        if lo_x > hi_x or lo_y > hi_y:  # farther than bound from every bucket
+            continue
+        own = lo_x <= cx <= hi_x and lo_y <= cy <= hi_y
+        for n in range(-1 if own else 0, (hi_x - lo_x + 1) * (hi_y - lo_y + 1)):
+            if n < 0:
+                gx, gy = cx, cy
+            else:
+                gx, gy = lo_x + n // (hi_y - lo_y + 1), lo_y + n % (hi_y - lo_y + 1)
+                if own and gx == cx and gy == cy:
+                    continue
+                ex = max(x0 + gx * cell - qx, qx - x0 - (gx + 1) * cell, 0.0)
+                ey = max(y0 + gy * cell - qy, qy - y0 - (gy + 1) * cell, 0.0)
+                ex, ey = max(ex - margin, 0.0), max(ey - margin, 0.0)
+                if ex * ex + ey * ey > best:
+                    continue
+            b = gx * ny + gy
+            for s in range(start[b], start[b + 1]):
+                i = order[s]
+                dx, dy = points[i, 0] - qx, points[i, 1] - qy
+                d = dx * dx + dy * dy
+                if d < best or (d == best and 0 <= best_s and s < best_s):
+                    best, best_s, out[j] = d, s, i
     return out
 
 

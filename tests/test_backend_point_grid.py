@@ -36,3 +36,36 @@ def test_small_and_empty_sets():
         grid.knn(pts, 4)
     with pytest.raises(ValueError, match="cell must be positive"):
         PointGrid(pts, 0.0)
+
+
+def test_nearest_ties_go_to_the_first_point_in_bucket_order():
+    """Points on a 0.25 m lattice (each twice; exact binary fractions), queries on the edges of
+    0.375 m buckets halfway between two lattice columns or rows: points at exactly the same
+    distance in two buckets. The answer is the one a scan of the buckets in order finds first
+    (bucket ix * ny + iy, then the points' own order), whichever bucket the search reads first;
+    none at the bound."""
+    nodes = np.stack(np.meshgrid(np.arange(25), np.arange(17)), -1).reshape(-1, 2) * 0.25
+    points = np.tile(nodes, (2, 1))[np.random.default_rng(4).permutation(2 * len(nodes))]
+    cell, bound = 0.375, 0.2
+    across, up = np.arange(8) * 0.75 + 0.375, np.arange(5) * 0.75 + 0.375  # bucket edges
+    queries = np.r_[
+        np.stack(np.meshgrid(across, np.arange(0, 17, 3) * 0.25), -1).reshape(
+            -1, 2
+        ),  # between columns
+        np.stack(np.meshgrid(np.arange(0, 25, 2) * 0.25, up), -1).reshape(-1, 2),  # between rows
+        np.stack(np.meshgrid(across, up), -1).reshape(-1, 2),  # between both
+        [[9.0, 9.0]],  # beyond the lattice
+    ]
+    cx = np.floor(points[:, 0] / cell).astype(int)  # the lattice starts at (0, 0)
+    cy = np.floor(points[:, 1] / cell).astype(int)
+    bucket = cx * (cy.max() + 1) + cy
+    position = np.empty(len(points), int)
+    position[np.lexsort((np.arange(len(points)), bucket))] = np.arange(len(points))
+    d = ((queries[:, None] - points[None]) ** 2).sum(-1)
+    expected, split = [], 0
+    for row in d:
+        near = np.flatnonzero((row == row.min()) & (row < bound**2))
+        expected.append(near[np.argmin(position[near])] if len(near) else -1)
+        split += len(set(bucket[near])) > 1
+    assert np.array_equal(PointGrid(points, cell).nearest(queries, bound), expected)
+    assert expected.count(-1) == 1 and split > 50  # ties across buckets, one query out
