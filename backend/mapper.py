@@ -555,7 +555,8 @@ class Mapper:
                 self._add_turn(k, turn, fs.frame.stamp)
                 self.counters.gyro_added += 1
             with self.timer.stage("scan_to_map"):
-                guess = self._scan_to_map(k, prev, guess, rel, rel_cov, pts, w)
+                if wheel is None or self.cfg.scan_to_map.beside_wheels:
+                    guess = self._scan_to_map(k, prev, guess, rel, rel_cov, pts, w)
             with self.timer.stage("echo"):
                 self._echo(k, prev, guess, rel, rel_cov, fs.frame)
             with self.timer.stage("anchor"):

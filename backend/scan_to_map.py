@@ -34,6 +34,14 @@ class ScanToMapConfig(_Section):
     """The mapper's ``scan_to_map`` section: the local map, the matcher and how a match is used."""
 
     enabled: bool = True
+    beside_wheels: bool = Field(
+        False,
+        description="register a frame that has wheel odometry too: the generated scans' matches "
+        "fall short of the forward motion, and beside a real robot's odometry they cost ATE "
+        "(validation: Freiburg 101 and Seattle with their ODOM, learned + wheel + gyro 0.282 -> "
+        "0.187 m mean without; wheels alone 0.439 -> 0.167), while beside the simulator's harsher "
+        "wheels they pay a little (five rooms 0.068 -> 0.074 m); README 'Scan-to-map beside the wheels'",
+    )
     method: Literal["kiss-icp", "open3d-gicp"] = Field(
         "kiss-icp",
         description="the alignment before the "

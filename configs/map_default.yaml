@@ -39,6 +39,7 @@ gyro:                     # the gyro's z rate (/imu) integrated between frames, 
 
 scan_to_map:              # the generated scan registered on the local voxel map (kiss-icp)
   enabled: true
+  beside_wheels: false    # frames with wheel odometry are not registered (README "Scan-to-map beside the wheels")
   method: kiss-icp        # kiss-icp | open3d-gicp (pip install 'egst-graph[open3d]'; needs libusb-1.0-0)
   min_confidence: 0.5     # beams below this confidence are not registered
   voxel_size: 0.10        # m

@@ -277,6 +277,30 @@ def test_wheel_and_gyro_fused_with_the_front_end_beat_each_alone(recording):
     assert _ate(truth, traj) < ate["all"]
 
 
+def test_scan_to_map_registers_only_frames_without_wheel_odometry(recording):
+    rec, truth = recording
+    short = OdomStream(*(np.asarray(a)[rec.odom.stamps < 20.0] for a in vars(rec.odom).values()))
+    cut = type(rec)(**{**vars(rec), "odom": short})  # wheels for the first 20 s only
+
+    def counters(beside_wheels):
+        cfg = {"scan_to_map": {"beside_wheels": beside_wheels}, "loops": {"enabled": False}}
+        mapper, events = build_mapper(cut, build(MapperConfig, cfg))
+        front = OracleFrontEnd(truth, rec.ring, seed=3)
+        registered = []
+        register = mapper.matcher.register
+        mapper.matcher.register = lambda *a: registered.append(len(mapper) - 1) or register(*a)
+        for frame in rec.frames():
+            mapper.step(front.step(frame))
+        return mapper, registered
+
+    mapper, registered = counters(False)
+    with_wheels = [k for k in range(len(mapper)) if mapper.stamps[k] < 20.0]
+    assert registered and not set(registered) & set(with_wheels[1:])
+    assert min(registered) > max(with_wheels)  # from the first frame the wheels miss
+    mapper, registered = counters(True)
+    assert set(with_wheels[3:]) <= set(registered)  # every frame after the warm-up
+
+
 def test_missing_odometry_is_reported_and_the_run_goes_on(recording):
     rec, truth = recording
     short = OdomStream(*(np.asarray(a)[rec.odom.stamps < 20.0] for a in vars(rec.odom).values()))

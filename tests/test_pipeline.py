@@ -32,7 +32,11 @@ def _quick():
 
 def test_outputs_follow_spec(recording, tmp_path):
     rec, truth = recording
-    run = run_map(rec, tmp_path, OracleFrontEnd(truth, rec.ring), _quick(), truth=truth)
+    cfg = _quick()  # the recording has wheels: register its scans too
+    cfg = cfg.model_copy(
+        update={"scan_to_map": cfg.scan_to_map.model_copy(update={"beside_wheels": True})}
+    )
+    run = run_map(rec, tmp_path, OracleFrontEnd(truth, rec.ring), cfg, truth=truth)
     n = len(rec.frames())
     # trajectory.tum: evo reads it, one pose per frame
     from evo.tools import file_interface
