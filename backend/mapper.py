@@ -555,8 +555,7 @@ class Mapper:
                 self._add_turn(k, turn, fs.frame.stamp)
                 self.counters.gyro_added += 1
             with self.timer.stage("scan_to_map"):
-                if wheel is None or self.cfg.scan_to_map.beside_wheels:
-                    guess = self._scan_to_map(k, prev, guess, rel, rel_cov, pts, w)
+                guess = self._scan_to_map(k, prev, guess, rel, rel_cov, pts, w, wheel is not None)
             with self.timer.stage("echo"):
                 self._echo(k, prev, guess, rel, rel_cov, fs.frame)
             with self.timer.stage("anchor"):
@@ -592,9 +591,9 @@ class Mapper:
         self.graph.add_between(k - 1, k, measured, cov)
         return True
 
-    def _scan_to_map(self, k, prev, guess, rel, rel_cov, pts, w) -> np.ndarray:
+    def _scan_to_map(self, k, prev, guess, rel, rel_cov, pts, w, wheels: bool) -> np.ndarray:
         s = self.cfg.scan_to_map
-        if not s.enabled or k < s.warmup_frames:
+        if not s.enabled or k < s.warmup_frames or (wheels and not s.beside_wheels):
             return guess
         match = self.matcher.register(pts, w, self.local_map, guess)
         if match is None:
