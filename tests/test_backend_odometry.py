@@ -184,18 +184,24 @@ def test_turn_factor_and_its_native_stand_in_by_hand():
     assert a == pytest.approx(np.array([[0, 0, 1, 0.5]]) / 0.01)
 
 
+def _anchored_with_bias() -> tuple[PoseGraph, int]:
+    """An incremental graph with pose 0 fixed at the origin and a gyro bias (prior 0.05 rad/s)."""
+    g = PoseGraph(incremental=True)
+    b = bias_key(0)
+    g.add_vector(b, np.zeros(1))
+    g.add_factor(bias_prior(b, sigma=0.05))
+    g.add_pose(0, np.zeros(3))
+    g.add_prior(0, np.zeros(3), np.eye(3) * 1e-8)
+    return g, b
+
+
 def test_batch_with_native_stand_ins_is_the_python_factors_to_the_bit():
     """A turning loop (its heading crosses +-pi) with wheels, gyro turns with a bias and a loop
     closure: the batch solved through the stand-ins gives exactly the poses and bias of the
     batch over the Python factors (the stand-ins are made again at every iterate)."""
     solved = []
     for native in (False, True):
-        g = PoseGraph(incremental=True)
-        b = bias_key(0)
-        g.add_vector(b, np.zeros(1))
-        g.add_factor(bias_prior(b, sigma=0.05))
-        g.add_pose(0, np.zeros(3))
-        g.add_prior(0, np.zeros(3), np.eye(3) * 1e-8)
+        g, b = _anchored_with_bias()
         gyro = Gyro.from_stream(_imu(0.4, 0.02, 1e-8, seconds=30.0), GyroConfig())
         noise = np.random.default_rng(7)
         for k in range(1, 40):
@@ -217,12 +223,7 @@ def test_batch_with_native_stand_ins_is_the_python_factors_to_the_bit():
 
 
 def test_a_window_freezes_gyro_factors_and_keeps_the_estimate():
-    g = PoseGraph(incremental=True)
-    b = bias_key(0)
-    g.add_vector(b, np.zeros(1))
-    g.add_factor(bias_prior(b, sigma=0.05))
-    g.add_pose(0, np.zeros(3))
-    g.add_prior(0, np.zeros(3), np.eye(3) * 1e-8)
+    g, b = _anchored_with_bias()
     gyro = Gyro.from_stream(_imu(0.2, 0.0, 1e-8, seconds=1.0), GyroConfig())
     turn = gyro.turn(0.0, 0.5)[0]
     for k in range(1, 8):
