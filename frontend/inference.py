@@ -95,21 +95,21 @@ class FrontEnd:
         a = [w[k] for k in ("state", "range", "age", "motion")]
         if self._plan is not None:
             out, beams = self._plan.run(*a, self._prev)
-            conf, mode = beams.confidence, beams.mode
+            conf, mode, finite = beams.confidence, beams.mode, beams.finite
         else:  # FrontendNet.step's own path
             x = [torch.from_numpy(v)[None] for v in a]
             out = self.net.step(x[0].long(), *x[1:], self._prev)
             conf, mode = (t[0].numpy() for t in (out.cur.confidence, out.cur.mode_range()))
-        # (numpy: a tenth of torch's time for this check here)
-        finite = all(
-            np.isfinite(t.numpy()).all() for t in (out.cur.hit_logit, out.cur.range_logits)
-        )
+            # (numpy: a tenth of torch's time for this check here)
+            finite = all(
+                np.isfinite(t.numpy()).all() for t in (out.cur.hit_logit, out.cur.range_logits)
+            )
         self._prev = out.cur if finite else None  # None: generated again from the window
         if first:
             rel, cov = np.zeros(3), FIRST_FRAME_COV.copy()
         else:
-            rel = self.gain * out.pose.mean[0].numpy()
-            cov = np.outer(self.gain, self.gain) * out.pose.covariance(self.temperature)[0].numpy()
+            rel = self.gain * out.pose.mean.numpy()[0]
+            cov = self.gain[:, None] * self.gain * out.pose.first_covariance(self.temperature)
         step = check_step(
             FrontendStep(
                 frame,

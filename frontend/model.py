@@ -22,6 +22,8 @@ One frame's path through it (batch axis first everywhere):
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -249,6 +251,12 @@ class PoseOutput:
         s = self.scale[:, None] * self.chol  # S L: S L L^T S without the diagonal matrices
         return temperature * s @ s.transpose(-1, -2)
 
+    def first_covariance(self, temperature: float = 1.0) -> np.ndarray:
+        """``covariance(temperature)[0]`` in numpy, the same float32 products (the live front
+        end's: at batch 1 the tensor ops took 113 us here, measured inside ``FrontEnd.step``)."""
+        s = self.scale.numpy()[:, None] * self.chol.numpy()[0]
+        return (temperature * s) @ s.T
+
 
 class PoseHead(nn.Module):
     SCAN_POOL = 4  # 720 beams -> 180 cells of 2 deg before the CNN
@@ -428,12 +436,20 @@ def _circular_conv(x: torch.Tensor, conv: tuple[Affine, np.ndarray]) -> torch.Te
     return torch.addmm(b, torch.from_numpy(x.numpy().take(rows, 0)).view(-1, len(w)), w)
 
 
-def _gelu(x: torch.Tensor) -> torch.Tensor:
-    """``F.gelu`` (exact) of a matrix through ATen's own vectorised kernel: on a contiguous float
-    tensor it goes to oneDNN, whose cost per call (15-20 us more, measured at these sizes)
-    outweighs these small layers' arithmetic; a view that is not contiguous (transposed, or a
-    single row repeated) takes ATen's kernel. Returns a contiguous ``(L, C)``."""
-    return F.gelu(x.t()).t() if len(x) > 1 else F.gelu(x.expand(2, -1))[:1]
+@contextmanager
+def _without_onednn() -> Iterator[None]:
+    """oneDNN off for the batch-1 path (restored after): with it on, ``F.gelu`` of a contiguous
+    float tensor goes to oneDNN, whose cost per call outweighs these small layers' arithmetic;
+    ATen's own vectorised kernel takes 3 us instead of 11 for a (1, 128) row, 10 instead of 16 for
+    (36, 128), 21 instead of 27 for (90, 128) (measured, one thread, with the transposed view the
+    previous code passed to keep oneDNN out). ``torch.backends.mkldnn.flags`` does the same but
+    costs 19 us a call and warns about TF32; these two calls cost well under 1 us."""
+    was = torch._C._get_mkldnn_enabled()
+    torch._C._set_mkldnn_enabled(False)
+    try:
+        yield
+    finally:
+        torch._C._set_mkldnn_enabled(was)
 
 
 def _heads(x: torch.Tensor, n: int, heads: int) -> torch.Tensor:
@@ -465,6 +481,7 @@ class Beams:
     confidence: np.ndarray  # sigmoid of the hit logit
     mean: np.ndarray  # ScanOutput.mean_range
     mode: np.ndarray  # ScanOutput.mode_range
+    finite: bool  # every logit (hit and range) finite
 
 
 class BeamReader:
@@ -491,9 +508,15 @@ class BeamReader:
     def __call__(self, hit: np.ndarray, logits: np.ndarray) -> Beams:
         n_bins, e = len(self.rank), self._e
         lt = np.ascontiguousarray(logits.T)  # (R, 720)
+        top = lt.max(0)
         t = torch.from_numpy(e[1:-1])
-        torch.sub(torch.from_numpy(lt), torch.from_numpy(lt.max(0)), out=t).exp_()  # (torch's
+        torch.sub(torch.from_numpy(lt), torch.from_numpy(top), out=t).exp_()  # (torch's
         # exp: half of numpy's time here)
+        # max and min propagate nan; so these see every nan and infinity, in a third of the
+        # time isfinite takes over all the logits
+        finite = bool(
+            np.isfinite(top).all() and np.isfinite(lt.min(0)).all() and np.isfinite(hit).all()
+        )
         weighted, total = self.sums @ e
         peak = np.minimum(n_bins - ((e[1:-1] == 1.0) * self.rank).max(0), n_bins - 1)
         peak = peak.astype(np.intp)
@@ -503,6 +526,7 @@ class BeamReader:
             weighted / total,
             (w * self.centres[peak + self.around]).sum(0) / w.sum(0),  # w.sum >= 1: e is 1 at
             # the peak
+            finite,
         )
 
 
@@ -627,7 +651,7 @@ class BatchOnePlan:
         for norm1, qkv, out, norm2, ff1, ff2 in self.encoder:
             qkv = torch.addmm(qkv[0], F.layer_norm(x, *norm1), qkv[1])
             x = x + torch.addmm(out[0], _attend(*_heads(qkv, 3, self.heads)), out[1])
-            h = _gelu(torch.addmm(ff1[0], F.layer_norm(x, *norm2), ff1[1]))
+            h = F.gelu(torch.addmm(ff1[0], F.layer_norm(x, *norm2), ff1[1]))
             x = x + torch.addmm(ff2[0], h, ff2[1])
         kv = torch.addmm(self.kv[0], F.layer_norm(x, x.shape[1:], eps=self.kv_eps), self.kv[1])
         q, width = self.query, kv.shape[1] // len(self.decoder)
@@ -640,7 +664,7 @@ class BatchOnePlan:
                 )[0]
             k, v = _heads(kv[:, i * width : (i + 1) * width], 2, self.heads)
             q = q + torch.addmm(out[0], _attend(qh, k, v), out[1])
-            h = _gelu(torch.addmm(mlp1[0], F.layer_norm(q, *norm_mlp), mlp1[1]))
+            h = F.gelu(torch.addmm(mlp1[0], F.layer_norm(q, *norm_mlp), mlp1[1]))
             q = q + torch.addmm(mlp2[0], h, mlp2[1])
         q = q + _circular_conv(q, self.smooth)
         q = F.layer_norm(q, *self.norm_out)
@@ -670,6 +694,7 @@ class BatchOnePlan:
             raise ValueError(f"the batch-1 path got a batch of {state.shape[0]}")
         return self.run(*(t[0].numpy() for t in (state, rng, age, motion)), prev)[0]
 
+    @_without_onednn()
     def run(self, state, rng, age, motion, prev: ScanOutput | None) -> tuple[FrontendOutput, Beams]:
         """:meth:`FrontendNet.step` on one window as numpy arrays (``state/rng/age (K+1, N)``,
         ``motion (K-1, 3)``), and the current scan's :class:`Beams`."""
@@ -684,10 +709,10 @@ class BatchOnePlan:
         self._last = (cur, beams, channels)
         x = torch.from_numpy(np.concatenate([prev_channels, channels], 1))
         for conv in self.cnn:
-            x = _gelu(_circular_conv(x, conv))
+            x = F.gelu(_circular_conv(x, conv))
         h = torch.cat([x.flatten(), torch.from_numpy(self.raw_window(state, rng, age))])[None]
         for i, (b, w) in enumerate([self.mlp_in, *self.mlp]):
-            h = torch.addmm(b, h, w) if i == len(self.mlp) else _gelu(torch.addmm(b, h, w))
+            h = torch.addmm(b, h, w) if i == len(self.mlp) else F.gelu(torch.addmm(b, h, w))
         out = h[0].numpy()
         chol = np.zeros(9, np.float32)  # 3 x 3, flat
         chol[::4] = np.exp(np.clip(out[3:6], -7.0, 3.0))

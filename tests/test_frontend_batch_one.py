@@ -98,8 +98,43 @@ def test_the_covariance_is_s_l_lt_s():
     scale = torch.tensor([0.1, 0.2, 0.5])
     s = torch.diag(scale)
     expected = 2.0 * s @ chol[0] @ chol[0].T @ s
-    cov = PoseOutput(torch.zeros(1, 3), chol, scale).covariance(2.0)
-    assert torch.allclose(cov[0], expected, atol=1e-7)
+    pose = PoseOutput(torch.zeros(1, 3), chol, scale)
+    assert torch.allclose(pose.covariance(2.0)[0], expected, atol=1e-7)
+    assert np.allclose(pose.first_covariance(2.0), expected.numpy(), atol=1e-7)
+
+
+@pytest.mark.parametrize("enabled", [True, False])
+def test_the_plan_leaves_onednn_as_it_found_it(tiny_model_config, enabled):
+    """The plan turns oneDNN off while it runs, and back to the caller's setting after."""
+    plan, was = (
+        BatchOnePlan(FrontendNet(tiny_model_config, RING).eval()),
+        torch._C._get_mkldnn_enabled(),
+    )
+    try:
+        torch._C._set_mkldnn_enabled(enabled)
+        with torch.inference_mode():
+            plan.step(*random_window(np.random.default_rng(0), tiny_model_config.window, 12), None)
+        assert torch._C._get_mkldnn_enabled() is enabled
+    finally:
+        torch._C._set_mkldnn_enabled(was)
+
+
+@pytest.mark.filterwarnings("ignore:invalid value")  # +inf logits: nan ranges, as they should
+@pytest.mark.parametrize(
+    "where, value, finite",
+    [(None, 0.0, True), ("range", np.nan, False), ("range", np.inf, False)]
+    + [("range", -np.inf, False), ("hit", np.nan, False), ("hit", -np.inf, False)],
+)
+def test_the_beam_reader_says_whether_every_logit_is_finite(where, value, finite):
+    """-inf in a bin that is not the peak leaves the maximum finite: the reader still sees it."""
+    rng = np.random.default_rng(5)
+    logits = rng.normal(0.0, 3.0, (720, 50)).astype(np.float32)
+    hit = rng.normal(0.0, 4.0, 720).astype(np.float32)
+    if where == "range":
+        logits[100, 17] = value
+    elif where == "hit":
+        hit[300] = value
+    assert BeamReader((np.arange(50) * 0.1 + 0.05).astype(np.float32))(hit, logits).finite is finite
 
 
 def test_the_beam_reader_reads_a_scan_as_scan_output_does():
