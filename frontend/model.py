@@ -428,6 +428,24 @@ def _conv(m: nn.Conv1d, length: int) -> tuple[Affine, np.ndarray]:
     return (m.bias.detach(), w.T.contiguous()), rows.flatten().numpy()
 
 
+def _placement(mounts: np.ndarray, max_range: float) -> np.ndarray:
+    """``(4, N * 4)``: a frame's ``(x / max_range, y / max_range, cos yaw, sin yaw)`` times this
+    is, per sensor mounted at ``mounts (N, 3)``, the same four numbers of the sensor (its mount
+    composed on the frame's pose; the sensor's yaw through the angle sum)."""
+    mx, my = mounts[:, 0] / max_range, mounts[:, 1] / max_range
+    cm, sm = np.cos(mounts[:, 2]), np.sin(mounts[:, 2])
+    one, zero = np.ones_like(mx), np.zeros_like(mx)
+    place = np.stack(
+        [
+            np.stack([one, zero, zero, zero], -1),  # x over max_range
+            np.stack([zero, one, zero, zero], -1),  # y
+            np.stack([mx, my, cm, sm], -1),  # cos yaw
+            np.stack([-my, mx, -sm, cm], -1),  # sin yaw
+        ]
+    )  # (4 frame numbers, N, 4 sensor numbers)
+    return place.reshape(4, -1)
+
+
 def _circular_conv(x: torch.Tensor, conv: tuple[Affine, np.ndarray]) -> torch.Tensor:
     """Conv1d with circular padding on a contiguous ``x (L, C)`` (positions first): one matmul
     over the windows gathered as rows (numpy's take: half of index_select's time here).
@@ -551,7 +569,7 @@ class BatchOnePlan:
         g, head, cfg = net.generator, net.pose_head, net.cfg
         self.k, self.heads, self.max_range = cfg.window, cfg.heads, g.max_range
         self.mounts = g.mounts.double().numpy()
-        self.mounts_xy = self.mounts[:, :2].T / self.max_range
+        self.place = _placement(self.mounts, self.max_range)
         self.onehot = np.eye(N_STATES)
         self.lag = (self.k - 1 - np.arange(self.k)) / self.k
         self.embed, d = _affine(g.embed), cfg.d_model
@@ -611,11 +629,13 @@ class BatchOnePlan:
 
     def frame_poses(self, motion: np.ndarray) -> np.ndarray:
         """:func:`frame_poses` of one window, ``(k, 3)``: back from the predicted current pose
-        (the last known motion again), one frame at a time, in scalars (k is small)."""
+        (the last known motion again), one frame at a time, in Python floats (k is small; numpy
+        scalars cost several times as much per operation)."""
         poses = np.zeros((self.k, 3))
         x = y = t = 0.0
+        known = motion.tolist()
         for i, (mx, my, mt) in zip(
-            range(self.k - 2, -1, -1), [motion[-1] if len(motion) else (0, 0, 0), *motion[::-1]]
+            range(self.k - 2, -1, -1), [known[-1] if known else (0.0, 0.0, 0.0), *known[::-1]]
         ):
             c, s = math.cos(mt), math.sin(mt)
             ix, iy = -c * mx - s * my, s * mx - c * my  # the motion's inverse, composed on
@@ -628,18 +648,15 @@ class BatchOnePlan:
         """:func:`reading_features` of one window: ``(k, N)`` arrays, ``motion (k - 2, 3)``."""
         k, n = state.shape
         pose = self.frame_poses(motion)
-        c, s = np.cos(pose[:, 2:]), np.sin(pose[:, 2:])
-        mx, my = self.mounts_xy  # (N,) each, over max_range like every position here
-        sx = pose[:, :1] / self.max_range + c * mx - s * my
-        sy = pose[:, 1:2] / self.max_range + s * mx + c * my
-        yaw = pose[:, 2:] + self.mounts[:, 2]
-        cos, sin = np.cos(yaw), np.sin(yaw)
-        r, echo = rng / self.max_range, state == ECHO
+        frame = np.empty((k, 4))  # each frame's x, y over max_range, cos and sin of its yaw
+        frame[:, :2] = pose[:, :2] / self.max_range
+        frame[:, 2], frame[:, 3] = np.cos(pose[:, 2]), np.sin(pose[:, 2])
         f = np.empty((k, n, N_FEATURES))
-        f[..., 0], f[..., 1], f[..., 2], f[..., 3] = sx, sy, cos, sin
+        f[..., :4] = (frame @ self.place).reshape(k, n, 4)  # each sensor's x, y, cos, sin
         f[..., 4 : 4 + N_STATES] = self.onehot[state]
-        f[..., 9] = r
-        f[..., 10], f[..., 11] = (sx + r * cos) * echo, (sy + r * sin) * echo
+        f[..., 9] = rng / self.max_range
+        # the echo point: the sensor's position plus the range along its axis
+        f[..., 10:12] = (f[..., :2] + f[..., 9:10] * f[..., 2:4]) * (state == ECHO)[..., None]
         f[..., 12] = age / MAX_AGE
         f[..., 13] = self.lag[:, None]
         return torch.from_numpy(f.reshape(k * n, N_FEATURES).astype(np.float32))
