@@ -20,6 +20,7 @@ robot:                # omnidirectional Mecanum base (Robomaster AI class)
   max_yaw_accel: 2.5  # rad/s^2
   radius: 0.30        # footprint radius, m
   clearance: 0.15     # extra margin kept from walls and furniture, m
+  startup_still_s: 5.0  # standing still at the start, where the gyro's bias shows alone, s
 
 # The sensor sections keep their defaults (SPEC section 1) unless set here, e.g.:
 # ultrasonic:

@@ -345,6 +345,12 @@ class RobotConfig(_Section):
     clearance: float = Field(
         0.15, ge=0.0, le=2.0, description="extra margin kept from obstacles, m"
     )
+    startup_still_s: float = Field(
+        5.0,
+        ge=0.0,
+        le=600.0,
+        description="s standing still at the start, where a robot's gyro is calibrated (estimate)",
+    )
 
 
 class MotionLimits(_Section):

@@ -128,6 +128,9 @@ def recording_specs(
                 conditions=conditions,
                 ultrasonic=us,
                 lidar={"n_beams": 8, "rate_hz": 0.5},
+                # no start-up standstill, as when the shipped model's data were made: the
+                # recordings' pauses already teach standing still
+                robot={"startup_still_s": 0.0},
             )
             dead = _dead_sensors(cfg, base.n_sensors, seed, w) if split == "train" else ()
             specs.append(

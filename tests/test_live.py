@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from backend.mapper import Mapper
 from egst_graph import se2
 from egst_graph.cli import app
-from egst_graph.config import UltrasonicConfig
+from egst_graph.config import RobotConfig, UltrasonicConfig
 from egst_graph.frames import Recording, RingGeometry
 from egst_graph.hardware.a21 import SPEED_OF_SOUND
 from egst_graph.hardware.driver import A21Driver, ArrayNotFound, DriverConfig
@@ -36,11 +36,12 @@ from eval.bench.live import LiveOracle
 from eval.metrics import trajectory_errors
 
 SENSORS = UltrasonicConfig()
+MOVING = RobotConfig(startup_still_s=0.0)  # a live test lasts seconds: no start-up standstill
 GEOMETRY = RingGeometry.from_config(SENSORS.ring)
 
 
 def robot(duration=30.0, seed=1, t0=None):
-    return SimulatedRobot.create("paper-room", seed, duration, SENSORS, t0=t0)
+    return SimulatedRobot.create("paper-room", seed, duration, SENSORS, MOVING, t0=t0)
 
 
 def test_live_end_to_end_through_pty_with_garbage_and_a_dead_sensor(tmp_path):

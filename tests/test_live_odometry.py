@@ -13,7 +13,7 @@ from backend.mapper import Mapper
 from backend.motion import Gyro, GyroConfig, WheelConfig, WheelOdometry
 from egst_graph import se2
 from egst_graph.cli import app
-from egst_graph.config import ConfigError, ImuConfig, UltrasonicConfig, build
+from egst_graph.config import ConfigError, ImuConfig, RobotConfig, UltrasonicConfig, build
 from egst_graph.frames import RingGeometry
 from egst_graph.hardware.driver import A21Driver, DriverConfig, steady_clock
 from egst_graph.hardware.emulator import (
@@ -38,6 +38,7 @@ from eval.bench.live import LiveOracle
 from eval.metrics import trajectory_errors
 
 SENSORS = UltrasonicConfig()
+MOVING = RobotConfig(startup_still_s=0.0)  # a live test lasts seconds: no start-up standstill
 GEOMETRY = RingGeometry.from_config(SENSORS.ring)
 LOCAL = "udp://127.0.0.1:0"  # the system picks a free port
 
@@ -262,7 +263,7 @@ def test_a_port_in_use_is_a_clear_error():
 
 
 def test_the_sender_sends_the_simulated_odometry_at_the_send_time():
-    bot = SimulatedRobot.create("paper-room", 3, 20.0, SENSORS, t0=time.time())
+    bot = SimulatedRobot.create("paper-room", 3, 20.0, SENSORS, MOVING, t0=time.time())
     sender = OdometrySender(bot, "udp://127.0.0.1:9", seed=3)
     o = sender.odom
     # the odometry line at a sample's own time is that sample; between samples interpolated
@@ -280,7 +281,7 @@ def test_the_sender_sends_the_simulated_odometry_at_the_send_time():
 
 
 def test_live_run_on_the_emulator_uses_the_base_odometry_and_survives_its_silence(tmp_path):
-    bot = SimulatedRobot.create("paper-room", 1, 60.0, SENSORS, t0=time.time())
+    bot = SimulatedRobot.create("paper-room", 1, 60.0, SENSORS, MOVING, t0=time.time())
     ports = [str(tmp_path / f"us{k + 1:02d}") for k in range(12)]
     clock = steady_clock()
     drv_cfg = DriverConfig(ports=tuple(ports), schedule="grouped", timeout_s=0.06)
@@ -338,7 +339,7 @@ def test_the_base_odometry_through_the_socket_gives_the_true_motion_between_fram
     """Emulated base -> UDP -> receiver -> buffer, asked for the motion between frame stamps
     on the receiver's clock: the true motion, to the wheel model's errors (slip, 1 % radius,
     2 % base), and the gyro's turn to its bias and noise."""
-    bot = SimulatedRobot.create("paper-room", 2, 60.0, SENSORS, t0=time.time())
+    bot = SimulatedRobot.create("paper-room", 2, 60.0, SENSORS, MOVING, t0=time.time())
     clock = steady_clock()
     wheel, gyro = buffers()
     with OdometryReceiver(OdometryInputConfig(url=LOCAL), wheel, gyro, clock) as rx:

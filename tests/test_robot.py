@@ -87,6 +87,20 @@ def test_deterministic_per_rng_seed():
     assert np.array_equal(a.poses, b.poses) and not np.allclose(a.poses, c.poses)
 
 
+def test_it_stands_still_at_the_start_then_drives_the_same_path():
+    """The start-up standstill holds the first pose exactly, moves nothing after it in space:
+    the path from then on is the one without it, ``startup_still_s`` later."""
+    world = make_world("l-room", 3)
+    still = random_trajectory(world, RobotConfig(), 30.0, np.random.default_rng(4))
+    moving = random_trajectory(
+        world, RobotConfig(startup_still_s=0.0), 25.0, np.random.default_rng(4)
+    )
+    held = still.stamps <= 5.0
+    assert np.array_equal(still.poses[held], np.tile(still.poses[0], (held.sum(), 1)))
+    assert np.abs(still.poses[~held][:50] - still.poses[0]).max() > 1e-3  # then it moves
+    assert np.allclose(still.poses[500:], moving.poses, atol=1e-9)  # 5 s at 100 Hz later
+
+
 def test_a_closet_does_not_hang_the_robot_it_turns_in_place():
     closet = World(
         "closet",

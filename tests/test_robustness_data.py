@@ -462,8 +462,9 @@ def test_dead_sensors_are_drawn_for_training_only_and_leave_the_other_draws_alon
 
 def test_the_cache_names_of_the_shipped_configs_stay_as_they_were():
     cfg = load_config(Path(__file__).resolve().parents[1] / "configs/train_default.yaml").data
-    # ultrasonic calibration and the heat section (issue 14) renamed them
-    names = {"train": "train-7f686ca0e9fa", "val": "val-a5fbc6054564", "test": "test-41ce5d30bef4"}
+    # ultrasonic calibration and the heat section (issue 14) renamed them, then the robot's
+    # start-up standstill (its recordings keep none: the same data under a new name)
+    names = {"train": "train-3a6b4e321672", "val": "val-86c8c2779fcf", "test": "test-2cc68bafb6e7"}
     on = cfg.model_copy(update={"dead_sensor_prob": 0.15})
     for split, name in names.items():
         assert dataset_path(cfg, split).stem == name  # before the option existed

@@ -46,6 +46,7 @@ def random_trajectory(
         )
     planner = _Planner(world.segments, margin)
     moves = _Moves(start, float(rng.uniform(-np.pi, np.pi)), cfg)
+    moves.pause(cfg.startup_still_s)
     failures = 0
     while moves.t < duration:
         path = planner.path_to_random_goal(moves.xy, rng)
