@@ -8,7 +8,8 @@ and says why, and the frame goes on with the other sources.
 Wheel odometry: the relative pose between the odometry poses interpolated at the two stamps (REP
 105: the motion, never the absolute pose), with the covariance of the message twists integrated
 over the interval, widened by a fraction of the motion (the wheel radius and base errors that no
-message knows) and floored (a standing robot's ticks say "no motion" to a tick, not to a nanometre).
+message knows) and by a heading random walk per metre driven (unequal wheels and slip turn the
+base as it drives straight), and floored (a standing robot's ticks say "no motion" to a tick, not to a nanometre).
 
 Gyro: the integral of the z rate over the interval (each sample is the mean rate over its own
 period, as a MEMS gyro's filtered output is), with the white noise of the samples, a scale
@@ -42,8 +43,18 @@ class WheelConfig(_Section):
         (0.05, 0.05, 0.08),
         description="1-sigma added per unit of motion: radius, slip and base errors the message's "
         "covariance leaves out (x, y per metre, yaw per radian); on the simulator's Mecanum model "
-        "(sized on the CARMEN robots' drift) these give a mean per-frame NEES of 3.3 (9 runs of "
-        "300 s; 5.7 with the earlier 0.02, 0.02, 0.03)",
+        "(sized on the CARMEN robots' drift) these and the heading walk give a mean per-frame "
+        "NEES of 0.57 (2.0 without the walk; five 45 s validation rooms)",
+    )
+    heading_walk: float = Field(
+        0.0008,
+        ge=0.0,
+        le=1.0,
+        description="rad^2 per metre driven, added to the yaw variance: the heading random walk "
+        "of unequal wheel radii and slip that a message's per-sample covariance leaves out (the "
+        "CARMEN logs' median fit, eval.bench.odometry_drift); without it a straight drive's yaw "
+        "had only the floor and the gyro's bias absorbed the wheels' heading error; the sim "
+        "wheels' yaw chained over 30 frames: NEES 8.6 without, 2.3 with it",
     )
     min_sigmas: tuple[float, float, float] = Field(
         (0.002, 0.002, 0.002), description="floor per frame: m, m, rad"
@@ -166,10 +177,10 @@ class WheelOdometry:
         ad = se2.adjoint(se2.inverse(se2.between(at[1:], at[-1])))
         cov = np.einsum("mij,mjk,mlk->il", ad, q, ad)
         c = self.cfg
-        extra = np.asarray(c.relative_sigmas) * np.array(
-            [np.hypot(*rel[:2]), np.hypot(*rel[:2]), abs(rel[2])]
-        )
-        cov = cov + np.diag(np.square(extra) + np.square(c.min_sigmas))
+        dist = float(np.hypot(*rel[:2]))
+        extra = np.asarray(c.relative_sigmas) * np.array([dist, dist, abs(rel[2])])
+        walk = np.array([0.0, 0.0, c.heading_walk * dist])
+        cov = cov + np.diag(np.square(extra) + np.square(c.min_sigmas) + walk)
         return Motion(rel, inflate(cov, c.inflation)), None
 
 

@@ -24,7 +24,8 @@ odometry:                 # the front end's relative poses, one between factor p
     max_yaw_rate: 3.0     # rad/s
 
 wheel:                    # wheel odometry (/odom) between frames: a between factor per frame
-  relative_sigmas: [0.05, 0.05, 0.08]  # added per unit of motion (x, y per m, yaw per rad): NEES 3.3 on the sim wheels
+  relative_sigmas: [0.05, 0.05, 0.08]  # added per unit of motion (x, y per m, yaw per rad)
+  heading_walk: 0.0008    # rad^2 per metre added to the yaw (CARMEN logs' median): chained yaw NEES 8.6 -> 2.3
   min_sigmas: [0.002, 0.002, 0.002]    # floor per frame: m, m, rad
   inflation: [1.0, 1.0, 1.0]           # variance factors x, y, yaw: chained NEES asks 10, 7, 39, which cost ATE
   max_gap_s: 0.5          # messages further apart: the motion is not known, the frame goes on without it
