@@ -451,7 +451,7 @@ def _circular_conv(x: torch.Tensor, conv: tuple[Affine, np.ndarray]) -> torch.Te
     over the windows gathered as rows (numpy's take: half of index_select's time here).
     Returns ``(L_out, C_out)``."""
     (b, w), rows = conv
-    return torch.addmm(b, torch.from_numpy(x.numpy().take(rows, 0)).view(-1, len(w)), w)
+    return torch.addmm(b, torch.from_numpy(x.numpy().take(rows, 0).reshape(-1, len(w))), w)
 
 
 @contextmanager
@@ -603,6 +603,8 @@ class BatchOnePlan:
             self.query_heads = _heads(
                 torch.addmm(bq, F.layer_norm(self.query, *norm_q), wq), 1, self.heads
             )[0]
+            # the first layer's residual (the queries) and out-projection bias: one addend
+            self.query_out = self.query + self.decoder[0][2][0]
         self.smooth = _conv(g.smooth, SCAN_BEAMS // cfg.beams_per_query)
         self.norm_out, self.head = _norm(g.norm_out), _affine(g.head)
         self.head_shape = (SCAN_BEAMS // cfg.beams_per_query, cfg.beams_per_query, -1)
@@ -673,21 +675,22 @@ class BatchOnePlan:
         kv = torch.addmm(self.kv[0], F.layer_norm(x, x.shape[1:], eps=self.kv_eps), self.kv[1])
         q, width = self.query, kv.shape[1] // len(self.decoder)
         for i, (norm_q, proj_q, out, norm_mlp, mlp1, mlp2) in enumerate(self.decoder):
+            k, v = _heads(kv[:, i * width : (i + 1) * width], 2, self.heads)
             if i == 0:
-                qh = self.query_heads
+                q = torch.addmm(self.query_out, _attend(self.query_heads, k, v), out[1])
             else:
                 qh = _heads(
                     torch.addmm(proj_q[0], F.layer_norm(q, *norm_q), proj_q[1]), 1, self.heads
                 )[0]
-            k, v = _heads(kv[:, i * width : (i + 1) * width], 2, self.heads)
-            q = q + torch.addmm(out[0], _attend(qh, k, v), out[1])
+                q = q + torch.addmm(out[0], _attend(qh, k, v), out[1])
             h = F.gelu(torch.addmm(mlp1[0], F.layer_norm(q, *norm_mlp), mlp1[1]))
             q = q + torch.addmm(mlp2[0], h, mlp2[1])
         q = q + _circular_conv(q, self.smooth)
         q = F.layer_norm(q, *self.norm_out)
         out = torch.addmm(self.head[0], q, self.head[1]).view(self.head_shape)
         hit, logits = out[..., 0].view(1, SCAN_BEAMS), out[..., 1:].view(1, SCAN_BEAMS, -1)
-        beams = self.read(hit[0].numpy(), logits[0].numpy())
+        both = out.numpy().reshape(SCAN_BEAMS, -1)  # one conversion for the reader's two views
+        beams = self.read(both[:, 0], both[:, 1:])
         return ScanOutput(hit, logits, self.bin_centres), beams
 
     def beams(self, scan: ScanOutput) -> Beams:
@@ -730,7 +733,7 @@ class BatchOnePlan:
         h = torch.cat([x.flatten(), torch.from_numpy(self.raw_window(state, rng, age))])[None]
         for i, (b, w) in enumerate([self.mlp_in, *self.mlp]):
             h = torch.addmm(b, h, w) if i == len(self.mlp) else F.gelu(torch.addmm(b, h, w))
-        out = h[0].numpy()
+        out = h.numpy()[0]
         chol = np.zeros(9, np.float32)  # 3 x 3, flat
         chol[::4] = np.exp(np.clip(out[3:6], -7.0, 3.0))
         chol[self.tril] = out[6:9]
