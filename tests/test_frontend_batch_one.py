@@ -42,11 +42,17 @@ def assert_same_step(a, b, atol: float) -> None:
     assert torch.allclose(a.pose.covariance(1.3), b.pose.covariance(1.3), atol=atol)
 
 
-@pytest.mark.parametrize("k", [2, 3, 5])
-def test_the_plan_steps_like_the_network(tiny_model_config, k):
+@pytest.mark.parametrize("k, layers", [(2, 1), (3, 1), (5, 1), (3, 2)])
+def test_the_plan_steps_like_the_network(tiny_model_config, k, layers):
+    """(Two layers: the decoder's first layer, with its constant queries, differs from the rest.)"""
     torch.manual_seed(k)
-    cfg = tiny_model_config.model_copy(update={"window": k})
+    cfg = tiny_model_config.model_copy(
+        update={"window": k, "encoder_layers": layers, "decoder_layers": layers}
+    )
     net = FrontendNet(cfg, RING).eval()
+    with torch.no_grad():  # every weight and bias off its initial value (some start at zero)
+        for p in net.parameters():
+            p.add_(0.1 * torch.randn_like(p))
     plan, rng = BatchOnePlan(net), np.random.default_rng(k)
     with torch.inference_mode():
         # No previous scan (generated from the window), then the one the plan kept.
