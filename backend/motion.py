@@ -9,7 +9,8 @@ Wheel odometry: the relative pose between the odometry poses interpolated at the
 105: the motion, never the absolute pose), with the covariance of the message twists integrated
 over the interval, widened by a fraction of the motion (the wheel radius and base errors that no
 message knows) and by a heading random walk per metre driven (unequal wheels and slip turn the
-base as it drives straight), and floored (a standing robot's ticks say "no motion" to a tick, not to a nanometre).
+base as it drives straight), and floored (a standing robot's ticks say "no motion" to a tick, not
+to a nanometre).
 
 Gyro: the integral of the z rate over the interval (each sample is the mean rate over its own
 period, as a MEMS gyro's filtered output is), with the white noise of the samples, a scale
