@@ -149,15 +149,21 @@ def test_fusion_weights_by_information_and_a_gyro_alone_is_refused():
         fuse([], turn)
 
 
-def test_turn_factor_estimates_the_bias_from_a_standstill():
-    """Ten frames at standstill (wheels: no motion, tight), the gyro reading a constant 0.01
-    rad/s: the graph must attribute it to the bias, and then turn a later 1 rad correctly."""
-    g = PoseGraph(incremental=False)
+def _anchored_with_bias(incremental: bool = True) -> tuple[PoseGraph, int]:
+    """A graph with pose 0 fixed at the origin and a gyro bias (prior 0.05 rad/s)."""
+    g = PoseGraph(incremental=incremental)
     b = bias_key(0)
     g.add_vector(b, np.zeros(1))
     g.add_factor(bias_prior(b, sigma=0.05))
     g.add_pose(0, np.zeros(3))
     g.add_prior(0, np.zeros(3), np.eye(3) * 1e-8)
+    return g, b
+
+
+def test_turn_factor_estimates_the_bias_from_a_standstill():
+    """Ten frames at standstill (wheels: no motion, tight), the gyro reading a constant 0.01
+    rad/s: the graph must attribute it to the bias, and then turn a later 1 rad correctly."""
+    g, b = _anchored_with_bias(incremental=False)
     dt, bias = 0.5, 0.01
     gyro_cfg = GyroConfig(scale_sigma=0.0, min_sigma=1e-3)
     for k in range(1, 12):
@@ -202,17 +208,6 @@ def test_turn_factor_and_its_native_stand_in_by_hand():
     a, rhs = freeze_turn(i, j, b, turn)(here, {i}).linearize(here).jacobian()
     assert rhs == pytest.approx([-e / 0.01], rel=1e-12)
     assert a == pytest.approx(np.array([[0, 0, 1, 0.5]]) / 0.01)
-
-
-def _anchored_with_bias() -> tuple[PoseGraph, int]:
-    """An incremental graph with pose 0 fixed at the origin and a gyro bias (prior 0.05 rad/s)."""
-    g = PoseGraph(incremental=True)
-    b = bias_key(0)
-    g.add_vector(b, np.zeros(1))
-    g.add_factor(bias_prior(b, sigma=0.05))
-    g.add_pose(0, np.zeros(3))
-    g.add_prior(0, np.zeros(3), np.eye(3) * 1e-8)
-    return g, b
 
 
 def test_batch_with_native_stand_ins_is_the_python_factors_to_the_bit():
