@@ -62,11 +62,15 @@ class LoopConfig(_Section):
     min_coverage: float = Field(
         0.85, gt=0.0, le=1.0, description="share of the old submap the new one must also show"
     )
-    kernel_width: float = Field(1.0, gt=0.0, le=100.0, description="Cauchy threshold, sigmas")
-    # Submap registration claims ~5 mm; verified loops are off by 7-10 cm and 2 deg against the
-    # truth (oracle front end, 10 min paper room): sigma x 10. At x 4, 70 % of them were over-ruled.
+    # With the calibrated covariance below, 2 sigmas: the two 10-minute validation recordings
+    # 0.257 / 0.290 -> 0.231 / 0.259 m ATE (their loops' errors have a long tail: p90 9-12 deg).
+    kernel_width: float = Field(2.0, gt=0.0, le=100.0, description="Cauchy threshold, sigmas")
+    # Submap registration claims ~5 mm. With the learned front end's scans, loops kept on two
+    # 10-minute validation recordings (seeds 100021-22) are off by 0.22 / 0.14 m and 4.2 / 3.4 deg
+    # (median) against the truth: x 3000 (sigma x 55, about 0.23 m / 4.5 deg) makes their median
+    # NEES 2.1 / 1.0 (3 dof: 2.37 is consistent); x 100 read 98 / 65 and let them bend the graph.
     cov_scale: float = Field(
-        100.0, gt=0.0, le=1e4, description="inflation of the submap registration covariance"
+        3000.0, gt=0.0, le=1e5, description="inflation of the submap registration covariance"
     )
     rebuild_frames: int = Field(
         30, ge=1, description="recent frames re-inserted into the local map after a loop"

@@ -117,8 +117,8 @@ loops:                    # place recognition (polar descriptor) + registration,
   min_inlier_fraction: 0.7
   max_rms: 0.08           # m
   min_coverage: 0.85      # share of the old submap (within range) that the new one also shows
-  kernel_width: 1.0       # Cauchy, sigmas
-  cov_scale: 100.0        # registration claims ~5 mm, loops are off by 7-10 cm vs the truth: sigma x 10
+  kernel_width: 2.0       # Cauchy, sigmas
+  cov_scale: 3000.0       # registration claims ~5 mm, loops are off by ~0.2 m / 4 deg: NEES-calibrated
   rebuild_frames: 30      # recent frames re-inserted into the local map after a loop
   frozen_spacing: 0.5     # m: keyframes leaving a live window are kept one per square of this side ...
   frozen_keyframes: 2000  # ... and at most this many of them (the newest)

@@ -11,6 +11,9 @@ from egst_graph.sim.simulate import simulate
 from eval.metrics import trajectory_errors
 from frontend.oracle import OracleFrontEnd
 
+# a loop as confident as submap registration claims (~4 mm, 0.1 deg), before the mapper's inflation
+REGISTRATION_COV = np.diag([0.004, 0.004, 0.0015]) ** 2
+
 
 @pytest.fixture(scope="module")
 def recording():
@@ -76,7 +79,7 @@ def test_false_loop_closure_is_overruled(recording):
     truth = recording[1].poses
     true_rel = se2.between(truth[5], truth[80])
     wrong = se2.compose(true_rel, np.array([1.2, -0.8, 0.6]))
-    accepted = mapper.add_loop(5, 80, wrong, np.diag([0.02, 0.02, 0.01]) ** 2)
+    accepted = mapper.add_loop(5, 80, wrong, REGISTRATION_COV)
     assert not accepted and mapper.counters.loops_rejected == 1
     after = mapper.finish()
     assert _ate(recording, after) < _ate(recording, before) + 0.02  # the map is not wrecked
@@ -86,9 +89,7 @@ def test_false_loop_closure_is_overruled(recording):
 def test_true_loop_closure_is_accepted(recording):
     mapper, _ = _run(recording, {"loops": {"enabled": False}}, finish=False)
     truth = recording[1].poses
-    assert mapper.add_loop(
-        5, 80, se2.between(truth[5], truth[80]), np.diag([0.02, 0.02, 0.01]) ** 2
-    )
+    assert mapper.add_loop(5, 80, se2.between(truth[5], truth[80]), REGISTRATION_COV)
 
 
 def test_frontend_nonsense_and_gaps_keep_going(recording):
@@ -137,9 +138,9 @@ def test_a_window_bounds_what_is_kept_and_keeps_the_accuracy(recording):
         mapper.pose_of(first),
         se2.compose(mapper.pose_of(first), se2.between(truth[first], truth[last])),
     )
-    assert mapper.add_loop(first, last, rel, np.diag([0.02, 0.02, 0.01]) ** 2)
+    assert mapper.add_loop(first, last, rel, REGISTRATION_COV)
     wrong = se2.compose(rel, np.array([1.2, -0.8, 0.6]))
-    assert not mapper.add_loop(first, last, wrong, np.diag([0.02, 0.02, 0.01]) ** 2)
+    assert not mapper.add_loop(first, last, wrong, REGISTRATION_COV)
 
 
 def test_rows_keep_fixed_shape_rows_compactly():
