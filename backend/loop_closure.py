@@ -233,7 +233,8 @@ class LoopCloser:
         self, n: int, index: int, submap: np.ndarray, poses, dist: float, shift: int
     ) -> Loop | None:
         """Register the current submap on the old one, from the estimate's guess, then (if that
-        fails) from the descriptor's yaw; the first fit that passes every threshold is the loop."""
+        fails and the two differ by more than a sector) from the descriptor's yaw; the first fit
+        that passes every threshold is the loop."""
         cfg, i = self.cfg, self._index[n]
         target = self._target(n)
         from_estimate = se2.between(poses[i], poses[index])
@@ -243,7 +244,10 @@ class LoopCloser:
             submap, 2 * cfg.voxel_size
         )  # a quarter of the points: the costly ICP is 4x cheaper
         weights = np.ones(len(source))
-        for guess in (from_estimate, np.array([from_estimate[0], from_estimate[1], se2.wrap(yaw)])):
+        guesses = [from_estimate]
+        if abs(se2.wrap(yaw - from_estimate[2])) > 2 * np.pi / cfg.sectors:
+            guesses.append(np.array([from_estimate[0], from_estimate[1], se2.wrap(yaw)]))
+        for guess in guesses:
             m = self.matcher.register(source, weights, target, guess)
             if (
                 m is not None

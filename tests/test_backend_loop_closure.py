@@ -123,3 +123,35 @@ def test_a_kept_target_gives_the_same_loop_as_a_fresh_one():
         closer.add(i, submap, later)
         closer._target(i)
     assert len(closer._targets) == TARGETS_KEPT and 0 not in closer._targets
+
+
+def _counting(closer: LoopCloser) -> list[np.ndarray]:
+    """The guesses the closer's registrations start from, recorded as they are made."""
+    guesses, register = [], closer.matcher.register
+
+    def counted(source, weights, target, guess):
+        guesses.append(np.asarray(guess))
+        return register(source, weights, target, guess)
+
+    closer.matcher.register = counted
+    return guesses
+
+
+def test_the_descriptor_yaw_is_tried_only_where_it_differs_from_the_estimate():
+    first, later = np.array([1.5, 1.5, 0.2]), np.array([1.7, 1.4, 1.1])
+    # a heading that drifted 40 deg: the estimate's guess fails, the descriptor's yaw finds it
+    closer = _closer(min_separation=50)
+    guesses = _counting(closer)
+    closer.add(0, _submap(first, L_ROOM), first)
+    poses = {0: first, 100: se2.compose(later, np.array([0.0, 0.0, np.radians(40)]))}
+    loop = closer.detect(100, _submap(later, L_ROOM, seed=1), poses)
+    assert loop is not None and len(guesses) == 2
+    assert abs(se2.wrap(loop.rel[2] - se2.between(first, later)[2])) < np.radians(1)
+    # a place that only looks similar, at the true heading: the descriptor's yaw is the
+    # estimate's, so one registration, not two from the same start
+    p = np.array([1.5, 1.5, 0.0])
+    closer = _closer(min_separation=50)
+    guesses = _counting(closer)
+    closer.add(0, _submap(p, L_ROOM), p)
+    assert closer.detect(100, _submap(p, SMALL, seed=1), {0: p, 100: p}) is None
+    assert len(guesses) == 1
