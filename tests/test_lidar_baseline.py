@@ -364,28 +364,3 @@ def test_a_loop_is_measured_against_both_poses_marginals():
     # a loop 4.9 m off, as the Infinite Corridor's aliases were, is far beyond the 99 % gate (11.3)
     far = lidar_baseline.loop_disagreement(graph, 0, 1, np.array([6.9, 0.0, 0.0]), loop_cov)
     assert far > chi2_ppf(BaselineConfig().loop_gate, 3) > m2
-
-
-@pytest.mark.parametrize(
-    "disagreement_deg, count, enabled, sigma_deg",
-    [
-        (0.2, 20, True, 0.2965),  # the heading agrees with the scans to 0.2 deg: 0.30 deg sigma
-        (0.0, 20, True, 0.0573),  # exactly: the model's floor, 1e-6 rad^2
-        (20.0, 20, True, None),  # it errs more than the model says: the model's own
-        (0.2, 4, True, None),  # too few matches to tell yet
-        (0.2, 20, False, None),  # off
-    ],
-)
-def test_the_odometry_factors_yaw_is_as_loose_as_its_heading_agreement(
-    disagreement_deg, count, enabled, sigma_deg
-):
-    cfg = BaselineConfig(odometry_yaw_from_agreement=enabled)
-    odo = lidar_baseline.ScanToMapOdometry(cfg)
-    odo.yaw_disagreement.extend([np.radians(disagreement_deg)] * count)
-    motion = np.array([2.0, 0.0, 0.0])
-    model = cfg.odometry_noise.covariance(motion)
-    assert np.degrees(np.sqrt(model[2, 2])) > 6.0  # Intel's model on a 2 m step
-    cov = odo.odometry_covariance(motion)
-    expected = model[2, 2] if sigma_deg is None else np.radians(sigma_deg) ** 2
-    assert cov[2, 2] == pytest.approx(expected, rel=1e-3)
-    np.testing.assert_array_equal(cov[:2, :2], model[:2, :2])  # x, y untouched

@@ -113,17 +113,6 @@ class BaselineConfig(_Section):
     yaw_agreement_scans: int = Field(
         50, ge=5, le=10000, description="good matches the heading agreement is taken over"
     )
-    odometry_yaw_from_agreement: bool = Field(
-        True,
-        description="the odometry factors' yaw variance is at most the robust variance (1.48 "
-        "median, squared) of the odometry's heading step against the matched scans' over the last "
-        "yaw_agreement_scans good matches: odometry_noise was fitted on Intel (6.3 deg a 2 m "
-        "step on the Infinite Corridor, whose odometry agrees with the scans to 0.33-0.55 deg, "
-        "Seattle's to 0.13-0.29), and with it the graph took its heading from scan-to-map alone, "
-        "which drifts along a corridor. Whole logs, off -> on: Infinite Corridor 0.765 -> 0.613 "
-        "m, Seattle 0.077 -> 0.061, Freiburg 079 0.084 -> 0.071, Freiburg 101 0.046 -> 0.046, "
-        "Intel 0.097 -> 0.1005 (its odometry errs 2.6 deg a scan: the model's own mostly)",
-    )
     wide_xy: float = Field(
         1.5,
         gt=0.0,
@@ -485,17 +474,6 @@ class ScanToMapOdometry:
         self.poses.append(pose)
         return pose
 
-    def odometry_covariance(self, motion: np.ndarray) -> np.ndarray:
-        """The odometry factor's covariance: ``odometry_noise``'s, its yaw variance capped by the
-        heading agreement seen so far (``odometry_yaw_from_agreement``), not below the model's
-        floor (a perfect agreement would make the factor rigid)."""
-        noise = self.cfg.odometry_noise
-        cov = noise.covariance(motion)
-        if self.cfg.odometry_yaw_from_agreement and len(self.yaw_disagreement) >= 5:
-            sigma = 1.4826 * float(np.median(self.yaw_disagreement))
-            cov[2, 2] = min(cov[2, 2], max(sigma**2, noise.floor))
-        return cov
-
     def _odometry_weights(self) -> tuple[float, float]:
         """The prior weights around the odometry's prediction, the yaw's scaled by how well the
         odometry's heading has agreed with the matched scans (``yaw_agreement_deg``)."""
@@ -764,7 +742,7 @@ def run_baseline(
             graph.add_pose(k, se2.compose(graph.pose(k - 1), rel))
             graph.add_between(k - 1, k, rel, match_covariance(points, cfg))
             if motion is not None:
-                cov = odometry.odometry_covariance(motion)
+                cov = cfg.odometry_noise.covariance(motion)
                 graph.add_between(k - 1, k, motion, cov, "cauchy", cfg.odometry_cauchy)
         if (k + 1) % cfg.submap_scans == 0:
             submaps.append(
