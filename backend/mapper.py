@@ -290,6 +290,9 @@ class Mapper:
         # (frame, measured step from k-1, covariance, accepted) of every scan-to-map match, when a
         # caller sets a list here (eval.bench.scan_to_map); None keeps nothing
         self.registrations: list[tuple[int, np.ndarray, np.ndarray, bool]] | None = None
+        # (i, j, measured rel, covariance after cov_scale, accepted) of every loop add_loop tried,
+        # when a caller sets a list here (eval.bench.loops); None keeps nothing
+        self.loop_log: list[tuple[int, int, np.ndarray, np.ndarray, bool]] | None = None
         self.events: list[str] = []
         self.stamps = array("d")
         self.odom = Rows(3)  # the plain composition (odom frame) ...
@@ -690,7 +693,10 @@ class Mapper:
         self.graph.update()
         now = se2.between(self.pose_of(i), self.graph.pose(j))
         m2 = float(se2.nees(rel[None], cov[None], now[None])[0])
-        if m2 > chi2_ppf(0.99, 3):
+        rejected = m2 > chi2_ppf(0.99, 3)
+        if self.loop_log is not None:
+            self.loop_log.append((i, j, rel, cov, not rejected))
+        if rejected:
             self.counters.loops_rejected += 1
             events.append(
                 f"loop {i}->{j} over-ruled by the robust kernel (chi2 {m2:.1f}){': ' + why if why else ''}"
