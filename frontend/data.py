@@ -23,7 +23,7 @@ from typing import Iterable
 
 import numpy as np
 import torch
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from egst_graph import se2
 from egst_graph.config import RingConfig, SimConfig, UltrasonicConfig, _Section
@@ -75,8 +75,23 @@ class DataConfig(_Section):
         description="chance that a training recording has one or two dead sensors "
         "(each silent from the start or from a random moment on); validation and test have none",
     )
+    robot_speed: tuple[float, float] | None = Field(
+        None,
+        description="m/s: each recording's robot has a top speed ~ U(lo, hi) (its legs cruise at "
+        "0.4-1 of it); None: the simulator's robot.max_speed. Real robots cruise faster than the "
+        "simulator's rooms let its robot: the Freiburg and Seattle logs at 0.3-0.8 m/s",
+    )
     cache_dir: str = Field("runs/cache", description="where generated data sets are kept (.npz)")
     workers: int = Field(2, ge=1, le=64, description="processes generating recordings")
+
+    @model_validator(mode="after")
+    def _check_speed(self) -> "DataConfig":
+        if (
+            self.robot_speed is not None
+            and not 0.0 < self.robot_speed[0] <= self.robot_speed[1] <= 5.0
+        ):
+            raise ValueError(f"robot_speed {list(self.robot_speed)} must be 0 < lo <= hi <= 5 m/s")
+        return self
 
 
 @dataclass(frozen=True)
@@ -132,6 +147,11 @@ def recording_specs(
                 # recordings' pauses already teach standing still
                 robot={"startup_still_s": 0.0},
             )
+            if cfg.robot_speed is not None:  # its own generator: the other draws stay as they were
+                speed = np.random.default_rng([seed, w, 13]).uniform(*cfg.robot_speed)
+                sim = sim.model_copy(
+                    update={"robot": sim.robot.model_copy(update={"max_speed": speed})}
+                )
             dead = _dead_sensors(cfg, base.n_sensors, seed, w) if split == "train" else ()
             specs.append(
                 RecordingSpec(world, seed, split, conditions, sim.model_dump(mode="json"), dead)
@@ -287,11 +307,14 @@ NOT_IN_DATA = ("wheel_odometry", "imu")  # SimConfig sections the data set does 
 
 def dataset_path(cfg: DataConfig, split: str) -> Path:
     """The cache file of one split: named by a hash of what its recordings are made from. Dead
-    sensors count only where they change the recordings (training, ``dead_sensor_prob`` > 0),
-    so the other caches keep the names they had before the option."""
+    sensors and robot speeds count only where they change the recordings (training,
+    ``dead_sensor_prob`` > 0; ``robot_speed`` set), so the other caches keep the names they had
+    before the options."""
     unused = {"cache_dir", "workers"}
     if split != "train" or cfg.dead_sensor_prob == 0:
         unused.add("dead_sensor_prob")
+    if cfg.robot_speed is None:
+        unused.add("robot_speed")
     # a data set holds readings and labels only; the odometry and IMU models draw from their own
     # generators and change neither, so they do not name the cache
     sim = {k: v for k, v in recording_specs(cfg, split)[0].sim.items() if k not in NOT_IN_DATA}

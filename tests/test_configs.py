@@ -48,8 +48,10 @@ SHIPPED_STAGES = (
 
 
 def _shipped_config() -> dict[str, Any]:
-    """The TrainConfig the shipped model's model.json says it was trained with."""
-    return json.loads(model_paths(DEFAULT_MODEL)[1].read_text())["config"]
+    """The TrainConfig the shipped model's model.json says it was trained with; a key the JSON
+    predates is at its default (what the code did before the key existed)."""
+    config = json.loads(model_paths(DEFAULT_MODEL)[1].read_text())["config"]
+    return TrainConfig.model_validate(config).model_dump(mode="json")
 
 
 def _prefix(path: Path) -> str:

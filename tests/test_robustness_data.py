@@ -460,6 +460,23 @@ def test_dead_sensors_are_drawn_for_training_only_and_leave_the_other_draws_alon
         assert recording_specs(cfg, split) == recording_specs(off, split)
 
 
+def test_robot_speeds_are_drawn_per_recording_and_leave_the_other_draws_alone():
+    cfg = DataConfig(train_seeds=10)
+    fast = cfg.model_copy(update={"robot_speed": (0.5, 1.0)})
+    for split in ("train", "val"):
+        plain, drawn = recording_specs(cfg, split), recording_specs(fast, split)
+        speeds = np.array([s.sim["robot"]["max_speed"] for s in drawn])
+        assert np.all((speeds >= 0.5) & (speeds <= 1.0)) and speeds.std() > 0.1
+        assert all(s.sim["robot"]["max_speed"] == 0.5 for s in plain)  # the simulator's own
+        unspeed = [
+            replace(s, sim={**s.sim, "robot": {**s.sim["robot"], "max_speed": 0.5}}) for s in drawn
+        ]
+        assert unspeed == plain
+        assert dataset_path(fast, split) != dataset_path(cfg, split)
+    with pytest.raises(ValueError, match="robot_speed"):
+        DataConfig(robot_speed=(1.0, 0.5))
+
+
 def test_the_cache_names_of_the_shipped_configs_stay_as_they_were():
     cfg = load_config(Path(__file__).resolve().parents[1] / "configs/train_default.yaml").data
     # ultrasonic calibration and the heat section (issue 14) renamed them, then the robot's
