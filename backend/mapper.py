@@ -271,7 +271,11 @@ class Mapper:
         self._biases: list[int] = []  # gyro bias segments in the graph
         self.angles = scan_angles()
         c = self.cfg
-        self.graph = PoseGraph(True, c.relinearize_threshold) if c.backend == "graph" else None
+        self.graph = (
+            PoseGraph(True, c.relinearize_threshold, incremental_natives=True)
+            if c.backend == "graph"
+            else None
+        )
         s = c.scan_to_map
         self.local_map = LocalMap(s.voxel_size, s.radius, s.points_per_voxel)
         self.matcher = ScanMatcher(s)

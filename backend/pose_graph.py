@@ -99,9 +99,13 @@ class PoseGraph:
         incremental: bool = True,
         relinearize_threshold: float = 0.01,
         loop_iterations: int = 3,
+        incremental_natives: bool = False,
     ) -> None:
         self.incremental = incremental
         self.loop_iterations = loop_iterations
+        # iSAM2 takes a factor's native stand-in (made at the estimate when it is added) instead
+        # of the factor itself: see add_factor
+        self.incremental_natives = incremental_natives
         self.graph = gtsam.NonlinearFactorGraph()  # everything, for batch solves and rebuilds
         self.initial = gtsam.Values()  # every pose's first guess
         self._params = gtsam.ISAM2Params()
@@ -217,13 +221,23 @@ class PoseGraph:
         needs; ``freeze`` is how :meth:`forget_before` turns it into a factor without the poses it
         drops, fixed at their estimate (between factors need none); ``native`` makes, at an
         estimate, a factor that GTSAM evaluates without calling Python and that linearises
-        there to the same numbers (what :meth:`optimize` solves instead of a ``CustomFactor``)."""
+        there to the same numbers (what :meth:`optimize` solves instead of a ``CustomFactor``).
+
+        With ``incremental_natives``, iSAM2 is given the stand-in made at the estimate now (every
+        key of the factor must be in the graph) instead of the factor: for a factor linear in its
+        variables' local coordinates (the gyro's turn) the same linearisation wherever iSAM2
+        relinearises, up to rounding, without calling Python from C++ at each linearisation (10
+        min recording, 1800 turns: about 5 s of Python callbacks inside iSAM2). The graph itself
+        (batch solves, rebuilds, freezing) keeps ``factor``."""
         if freeze is not None:
             self._freezers[self.graph.size()] = freeze
         if native is not None:
             self._natives[self.graph.size()] = native
         self.graph.add(factor)
-        self._new_graph.add(factor)
+        if native is not None and self.incremental and self.incremental_natives:
+            self._new_graph.add(native(self._estimate))
+        else:
+            self._new_graph.add(factor)
         self._loop_pending |= loop
 
     # ---- solving -----------------------------------------------------------------------------

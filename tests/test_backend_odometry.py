@@ -237,6 +237,40 @@ def test_batch_with_native_stand_ins_is_the_python_factors_to_the_bit():
     assert np.array_equal(bias, native_bias)
 
 
+def test_isam2_on_native_stand_ins_tracks_the_python_factors():
+    """The same turning loop solved incrementally, iSAM2 given the Python turn factors or (with
+    ``incremental_natives``) their stand-ins made at the estimate when added: the same poses and
+    bias after every update, to rounding, the loop and its relinearisations included (iSAM2
+    relinearises the stand-ins far from where they were made); the graph keeps the Python
+    factors."""
+    runs = []
+    for natives in (False, True):
+        g, b = _anchored_with_bias()
+        g.incremental_natives = natives
+        gyro = Gyro.from_stream(_imu(0.4, 0.02, 1e-8, seconds=30.0), GyroConfig())
+        noise = np.random.default_rng(7)
+        track = []
+        for k in range(1, 40):
+            step = np.array([0.3, 0.0, 0.2]) + noise.normal(0, [0.02, 0.02, 0.05])
+            g.add_pose(k, se2.compose(g.pose(k - 1), step))
+            g.add_between(k - 1, k, step, np.diag([4e-4, 4e-4, 2.5e-3]))
+            turn = gyro.turn(0.5 * (k - 1), 0.5 * k)[0]
+            i, j = key(k - 1), key(k)
+            g.add_factor(turn_factor(i, j, b, turn), native=linear_turn(i, j, b, turn))
+            g.update()
+            track.append(np.r_[g.pose(k), g.vector(b)])
+        before = g.estimate()
+        g.add_loop(0, 31, np.array([0.0, 0.0, 0.2]), np.eye(3) * 1e-3)
+        g.update()
+        track.append(np.r_[g.estimate().ravel(), g.vector(b)])
+        assert np.abs(g.estimate() - before).max() > 0.1  # the loop moved the poses
+        assert isinstance(g.graph.at(g.graph.size() - 2), gtsam.CustomFactor)
+        runs.append(track)
+    for plain, native in zip(*runs):
+        np.testing.assert_allclose(native, plain, rtol=0, atol=1e-8)
+    assert np.abs(np.diff(runs[0][-1][:-1].reshape(-1, 3)[:, 2])).max() > np.pi  # wrapped
+
+
 def test_a_window_freezes_gyro_factors_and_keeps_the_estimate():
     g, b = _anchored_with_bias()
     gyro = Gyro.from_stream(_imu(0.2, 0.0, 1e-8, seconds=1.0), GyroConfig())
