@@ -154,6 +154,8 @@ class LoopCloser:
         self._submaps: list[np.ndarray] = []
         self._positions: list[np.ndarray] = []  # keyframe estimates, for the search radius
         self._targets: OrderedDict[int, LocalMap] = OrderedDict()  # by keyframe, newest use last
+        # the last submap given (detect, then add, see the same one): it, thinned, its descriptor
+        self._prepared: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None
 
     def __len__(self) -> int:
         return len(self._index)
@@ -162,10 +164,27 @@ class LoopCloser:
         """One point per voxel: the fractions below then measure wall length, not beam density."""
         return points[np.sort(one_per_voxel(points, voxel or self.cfg.voxel_size))]
 
+    def _thinned(self, submap: np.ndarray) -> np.ndarray:
+        """:meth:`_thin` of ``submap``, once for the same array in :meth:`detect` and :meth:`add`."""
+        p = self._prepared
+        if p is None or p[0] is not submap:
+            p = self._prepared = (submap, self._thin(submap), None)
+        return p[1]
+
+    def _descriptor(self, submap: np.ndarray) -> np.ndarray:
+        """The polar descriptor of ``submap``'s :meth:`_thinned` points, once for the same array."""
+        thinned = self._thinned(submap)
+        d = self._prepared[2]
+        if d is None:
+            d = polar_descriptor(thinned, self.cfg.rings, self.cfg.sectors, self.max_range)
+            self._prepared = (submap, thinned, d)
+        return d
+
     def add(self, index: int, submap: np.ndarray, pose: np.ndarray) -> None:
         """Remember keyframe ``index`` by its submap points (in its own frame) and its pose."""
-        submap = self._thin(submap)
-        d = polar_descriptor(submap, self.cfg.rings, self.cfg.sectors, self.max_range)
+        d = self._descriptor(submap)
+        submap = self._thinned(submap)
+        self._prepared = None
         self._index.append(index)
         self._descriptors.append(d.astype(bool))
         self._keys.append(d.mean(1))
@@ -202,7 +221,7 @@ class LoopCloser:
         candidates that get verified (the search radius uses the keyframes' stored positions).
         """
         cfg = self.cfg
-        submap = self._thin(submap)
+        raw, submap = submap, self._thinned(submap)
         if not self._index or len(submap) < self.matcher.cfg.min_points:
             return None
         here = poses[index]
@@ -214,7 +233,7 @@ class LoopCloser:
         old = np.flatnonzero(ok)
         if len(old) == 0:
             return None
-        desc = polar_descriptor(submap, cfg.rings, cfg.sectors, self.max_range)
+        desc = self._descriptor(raw)
         ring_gap = np.abs(np.asarray(self._keys)[old] - desc.mean(1)).sum(1)
         scored = sorted(
             (*descriptor_distance(desc, self._descriptors[n].astype(float)), n)

@@ -155,3 +155,26 @@ def test_the_descriptor_yaw_is_tried_only_where_it_differs_from_the_estimate():
     closer.add(0, _submap(p, L_ROOM), p)
     assert closer.detect(100, _submap(p, SMALL, seed=1), {0: p, 100: p}) is None
     assert len(guesses) == 1
+
+
+def test_detect_then_add_thins_and_describes_the_submap_once():
+    """The mapper detects from a keyframe's submap, then adds the same array: it is thinned and
+    described once, and the keyframe stored is the one a fresh add would store; another submap
+    added after a detect is thinned and described afresh."""
+    first, later = np.array([1.5, 1.5, 0.2]), np.array([1.7, 1.4, 1.1])
+    poses = {0: first, 100: later}
+    a, b = _submap(later, L_ROOM, seed=1), _submap(first, RECT, seed=2)
+    for detected, added in ((a, a), (a, b)):
+        closer, plain = _closer(min_separation=50), _closer(min_separation=50)
+        for c in (closer, plain):
+            c.add(0, _submap(first, L_ROOM), first)
+        thin, calls = closer._thin, []
+        closer._thin = lambda *args: calls.append(args[0]) or thin(*args)
+        closer.detect(100, detected, poses)
+        closer.add(100, added, later)
+        plain.add(100, added, later)
+        assert sum(c is detected for c in calls) == 1  # the verification's own thinning aside
+        assert sum(c is added for c in calls) == 1
+        for name in ("_index", "_keys", "_descriptors", "_submaps", "_positions"):
+            for x, y in zip(getattr(closer, name), getattr(plain, name)):
+                assert np.array_equal(x, y)
