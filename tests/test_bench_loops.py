@@ -6,8 +6,10 @@ import pytest
 from backend.mapper import Mapper, MapperConfig
 from egst_graph import se2
 from egst_graph.config import ConfigError, SimConfig, build
+from egst_graph.io.bag import write_bag
 from egst_graph.sim.simulate import simulate
-from eval.bench.loops import configured, summary
+from eval.ablation import FrontEnds
+from eval.bench.loops import FrontEndPass, configured, summary
 from frontend.oracle import OracleFrontEnd
 
 
@@ -66,3 +68,14 @@ def test_set_overrides_a_key_and_names_a_bad_one():
         configured(None, None, ["loops.cov_scale=-1"])
     with pytest.raises(ConfigError, match="KEY=VALUE"):
         configured(None, None, ["loops.cov_scale"])
+
+
+def test_a_front_end_pass_runs_the_oracle_on_a_bag_and_replays_with_both_logs(tmp_path):
+    rec, truth = simulate(SimConfig(world="paper-room", duration=10, seed=11))
+    write_bag(tmp_path / "bag", rec, truth)
+    run = FrontEndPass.run(FrontEnds("oracle"), tmp_path / "bag")
+    assert len(run.steps) == len(truth.frame_stamps) == len(run.truth)
+    assert np.allclose(run.truth, truth.poses[: len(run.truth)], atol=1e-9)
+    mapper, traj = run.replay(build(MapperConfig, {"odometry": {"sources": ["learned"]}}))
+    assert mapper.registrations and mapper.loop_log == []  # 10 s: scan-to-map, no loop
+    assert run.errors(traj).ate_rmse < 0.05  # the oracle's noisy steps, mapped

@@ -30,8 +30,8 @@ from egst_graph.config import ConfigError, build
 from egst_graph.frames import FrontendStep, Recording
 from egst_graph.io.bag import read_bag
 from egst_graph.pipeline import build_mapper, mapper_config
+from eval.ablation import FrontEnds
 from eval.metrics import TrajectoryErrors, trajectory_errors
-from frontend.inference import FrontEnd
 
 CHI2_3_MEDIAN = 2.366  # the median NEES of a consistent 3-dof estimate
 OFF_M, OFF_DEG = 0.3, 3.0  # a kept loop off by more than either is counted as off
@@ -65,20 +65,24 @@ class FrontEndPass:
     truth: np.ndarray  # the true poses at the steps' stamps
 
     @classmethod
-    def run(cls, front: FrontEnd, path: str | Path) -> FrontEndPass:
+    def run(cls, fronts: FrontEnds, path: str | Path) -> FrontEndPass:
+        """A fresh front end of ``fronts``' kind (the oracle included) over the recording."""
         rec, truth = read_bag(path)
         if truth is None:
             raise SystemExit(f"{path}: no truth sidecar: this bench needs the true poses")
-        front.check_geometry(rec.ring, str(path))
-        front.reset()
+        front = fronts.make(rec, truth, seed=0)
+        why = front.geometry.mismatch(rec.ring)
+        if why is not None:
+            raise SystemExit(f"{path}: the sensor ring does not match the front end's: {why}")
         steps = [front.step(frame) for frame in rec.frames()]
         stamps = np.array([s.frame.stamp for s in steps])
         return cls(rec, steps, stamps, se2.interpolate(truth.frame_stamps, truth.poses, stamps))
 
     def replay(self, cfg: MapperConfig) -> tuple[Mapper, np.ndarray]:
-        """The back end over the steps; the mapper (its loop_log kept) and the final trajectory."""
+        """The back end over the steps; the mapper (its scan-to-map registrations and loop_log
+        kept) and the final trajectory."""
         mapper, _ = build_mapper(self.rec, cfg)
-        mapper.loop_log = []
+        mapper.registrations, mapper.loop_log = [], []
         for step in self.steps:
             mapper.step(step)
         return mapper, mapper.finish()
@@ -117,14 +121,14 @@ def main() -> None:
     ap.add_argument("--odometry", default=None, help="as egst map's (default: all it has)")
     ap.add_argument("--config", default=None, help="back-end YAML (default: built-in)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    ap.add_argument("--model", default=None, help="front end (default: the shipped one)")
+    ap.add_argument("--model", default="default", help="front end: a model file or oracle")
     args = ap.parse_args()
     torch.set_num_threads(1)
     try:
         cfg = configured(args.config, args.odometry, args.set)
     except ConfigError as err:
         ap.error(str(err))
-    front = FrontEnd.load(args.model)
+    fronts = FrontEnds(args.model)
     print(
         f"loops.cov_scale {cfg.loops.cov_scale:g}; NEES median of a consistent loop "
         f"{CHI2_3_MEDIAN}; off: beyond {OFF_M} m or {OFF_DEG} deg\n"
@@ -132,7 +136,7 @@ def main() -> None:
         "NEES med   off    ATE (m)"
     )
     for path in args.recordings:
-        run = FrontEndPass.run(front, path)
+        run = FrontEndPass.run(fronts, path)
         mapper, traj = run.replay(cfg)
         s = summary(mapper.loop_log, run.truth)
         print(

@@ -23,22 +23,11 @@ import numpy as np
 import torch
 
 from egst_graph import se2
-from egst_graph.io.bag import read_bag
-from egst_graph.pipeline import build_mapper, mapper_config
-from eval.metrics import trajectory_errors
-from frontend.inference import FrontEnd
+from egst_graph.pipeline import mapper_config
+from eval.ablation import FrontEnds
+from eval.bench.loops import FrontEndPass
 
 MOVING = 0.05  # m: a frame whose true forward step is longer counts in the forward ratio
-
-
-def replay(rec, steps, cfg):
-    """The back end over the front end's ``steps``; the mapper (its registrations kept) and the
-    final trajectory."""
-    mapper, _ = build_mapper(rec, cfg)
-    mapper.registrations = []
-    for step in steps:
-        mapper.step(step)
-    return mapper, mapper.finish()
 
 
 def summary(mapper, truth_poses: np.ndarray) -> dict[str, float]:
@@ -79,31 +68,21 @@ def main() -> None:
     ap.add_argument("recordings", nargs="+", help="bags with a truth sidecar")
     ap.add_argument("--odometry", default=None, help="as egst map's (default: all it has)")
     ap.add_argument("--config", default=None, help="back-end YAML (default: built-in)")
-    ap.add_argument("--model", default=None, help="front end (default: the shipped one)")
+    ap.add_argument("--model", default="default", help="front end: a model file or oracle")
     args = ap.parse_args()
     torch.set_num_threads(1)
     on = mapper_config(args.config, odometry=args.odometry)
     off = mapper_config(args.config, odometry=args.odometry, scan_to_map=False)
-    front = FrontEnd.load(args.model)
+    fronts = FrontEnds(args.model)
     print(
         "recording            matches  taken  fwd ratio match/odom  step err match (mm, deg)  "
         "odom (mm, deg)  NEES x / y / yaw     ATE with / without (m)"
     )
     for path in args.recordings:
-        rec, truth = read_bag(path)
-        if truth is None:
-            raise SystemExit(f"{path}: no truth sidecar: this bench needs the true poses")
-        front.check_geometry(rec.ring, path)
-        front.reset()
-        steps = [front.step(frame) for frame in rec.frames()]
-        stamps = np.array([s.frame.stamp for s in steps])
-        truth_poses = se2.interpolate(truth.frame_stamps, truth.poses, stamps)
-        mapper, traj = replay(rec, steps, on)
-        s = summary(mapper, truth_poses)
-        ate = [
-            trajectory_errors(stamps, t, stamps, truth_poses).ate_rmse
-            for t in (traj, replay(rec, steps, off)[1])
-        ]
+        run = FrontEndPass.run(fronts, path)
+        mapper, traj = run.replay(on)
+        s = summary(mapper, run.truth)
+        ate = [run.errors(t).ate_rmse for t in (traj, run.replay(off)[1])]
         print(
             f"{Path(path).name[:20]:20s} {s['matches']:7d} {s['accepted']:6.0%}  "
             f"{s['forward_match']:8.3f} / {s['forward_odom']:.3f}      "

@@ -34,7 +34,6 @@ from eval.ablation import AblationError, FrontEnds, RecordingSpec
 from eval.bench.loops import FrontEndPass, configured
 from eval.data.carmen import read_carmen
 from eval.data.real_geometry import RealGeometryConfig, carmen_recording
-from frontend.inference import FrontEnd
 
 CARMEN = Path(__file__).resolve().parents[3] / "shared" / "data" / "carmen"
 GROUPS = ("simulated", "real", "long")
@@ -135,13 +134,13 @@ def main() -> None:
     ap.add_argument("--carmen", type=Path, default=CARMEN, help="folder of the CARMEN logs")
     ap.add_argument("--odometry", default=None, help="as egst map's (default: all it has)")
     ap.add_argument("--config", default=None, help="back-end YAML (default: built-in)")
-    ap.add_argument("--model", default=None, help="front end (default: the shipped one)")
+    ap.add_argument("--model", default="default", help="front end: a model file or oracle")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--against", action="append", default=[], metavar="KEY=VALUE")
     args = ap.parse_args()
     torch.set_num_threads(1)
     recs = recordings(args.long)
-    fronts = FrontEnds(args.model or "default")
+    fronts = FrontEnds(args.model)
     columns = [args.set] + ([args.set + args.against] if args.against else [])
     try:
         check_held_out(recs, fronts)
@@ -152,11 +151,10 @@ def main() -> None:
         ap.error(str(err))
     args.dir.mkdir(parents=True, exist_ok=True)
     paths = ensure(recs, args.dir, lambda v, p: make_recording(v, p, args.carmen))
-    front = FrontEnd.load(fronts.path)
     print(header(list(configs)))
     rows = []
     for v, path in zip(recs, paths):
-        run = FrontEndPass.run(front, path)
+        run = FrontEndPass.run(fronts, path)
         errors = [run.errors(run.replay(cfg)[1]) for cfg in configs.values()]
         rows.append((v, [(e.ate_rmse, e.ate_percent) for e in errors]))
         print(line(v.name, rows[-1][1]), flush=True)
