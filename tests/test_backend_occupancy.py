@@ -140,3 +140,40 @@ def test_the_mappers_grid_needs_two_hits_and_outweighs_overshooting_beams():
     assert occupied(cfg.new_grid(), 2, 0)
     assert occupied(cfg.new_grid(), 3, 5)
     assert not occupied(OccupancyGrid(0.05, l_occ=0.85, l_free=-0.4), 3, 5)
+
+
+def test_compiled_beam_selection_is_numpy_s():
+    """The compiled beam selection against numpy's masks and arithmetic, bit for bit: hits in
+    (0, max_range], clears beyond it (and +inf only with inf_is_free), nothing from -inf, nan,
+    zero or negative ranges or weight 0; lengths in cells, directions, where clearing stops,
+    the end points' world box and the scan's cell box."""
+    from backend.occupancy import _beams, _cell_box
+
+    rng = np.random.default_rng(5)
+    angles = np.linspace(-np.pi, np.pi, 720, endpoint=False)
+    ranges = rng.uniform(-0.5, 7.0, 720)
+    ranges[::9], ranges[1::9], ranges[2::9], ranges[3::31] = np.inf, np.nan, -np.inf, 0.0
+    ranges[4::13] = 5.0  # exactly max_range: a hit
+    w = np.clip(rng.uniform(-0.2, 1.2, 720), 0, 1)
+    pose, res, max_range, margin = np.array([1.3, -2.7, 0.4]), 0.05, 5.0, 0.25
+    for inf_is_free in (False, True):
+        length, d, short, weight, hit, reach = _beams(
+            pose, ranges, angles, w, max_range, inf_is_free, res, max(0.5, margin / res)
+        )
+        is_hit = np.isfinite(ranges) & (ranges > 0) & (ranges <= max_range)
+        clear = (np.isfinite(ranges) & (ranges > max_range)) | (inf_is_free & (ranges == np.inf))
+        use = (is_hit | clear) & (w > 0)
+        a = pose[2] + angles[use]
+        want_d = np.stack([np.cos(a), np.sin(a)], axis=1)
+        want_length = np.where(is_hit, ranges, max_range)[use] / res
+        ends = pose[:2] + want_d * (want_length[:, None] * res)
+        assert np.array_equal(length, want_length) and np.array_equal(d, want_d)
+        assert np.array_equal(hit, is_hit[use]) and np.array_equal(weight, w[use])
+        assert np.array_equal(short, np.where(is_hit[use], max(0.5, margin / res), 0.5))
+        assert np.array_equal(reach, np.r_[ends.min(0), ends.max(0)])
+        o = (pose[:2] - np.array([-10.0, -10.0])) / res
+        lo, hi = _cell_box(o, d, length)
+        cells = o + want_d * want_length[:, None]
+        assert np.array_equal(lo, np.floor(np.minimum(o, cells.min(0))).astype(np.int64))
+        assert np.array_equal(hi, np.floor(np.maximum(o, cells.max(0))).astype(np.int64) + 1)
+        assert 0 < len(length) < 720 and (ranges[use] == np.inf).any() == inf_is_free
