@@ -124,18 +124,23 @@ def polar_descriptor(points: np.ndarray, rings: int, sectors: int, max_range: fl
 
 
 def descriptor_distance(a: np.ndarray, b: np.ndarray) -> tuple[float, int]:
-    """Smallest mean column cosine distance over sector shifts of ``b``, and that shift."""
+    """Smallest mean column cosine distance over sector shifts of ``b``, and that shift.
+
+    Shift k puts b's column (s - k) mod S under a's column s: their dot product is entry
+    (s, (s - k) mod S) of ``a.T @ b``, their norms a's and b's column norms, so no shifted copy
+    of b is made (descriptors are 0/1: every dot product and norm is exact, the same numbers as
+    the shifted copies' einsum).
+    """
     sectors = b.shape[1]
-    roll = (
-        np.arange(sectors)[None, :] - np.arange(sectors)[:, None]
-    ) % sectors  # [s, j]: np.roll by s
-    shifts = b[:, roll].transpose(1, 0, 2)  # (S, R, S): every sector shift of b at once
-    dot = np.einsum("rs,krs->ks", a, shifts)
-    norm = np.linalg.norm(a, axis=0)[None] * np.linalg.norm(shifts, axis=1)
+    cols = np.arange(sectors)
+    roll = (cols[None, :] - cols[:, None]) % sectors  # [k, s]: b's column under a's s at shift k
+    dot = (a.T @ b)[cols[None, :], roll]
+    norm_a, norm_b = np.linalg.norm(a, axis=0), np.linalg.norm(b, axis=0)
+    norm = norm_a[None] * norm_b[roll]
     both = norm > 0
     cos = np.where(both, dot / np.where(both, norm, 1.0), 0.0)
     # columns empty in both count as agreeing; empty in one only, as disagreeing
-    empty_both = (np.linalg.norm(a, axis=0)[None] == 0) & (np.linalg.norm(shifts, axis=1) == 0)
+    empty_both = (norm_a[None] == 0) & (norm_b[roll] == 0)
     score = 1.0 - (cos.sum(1) + empty_both.sum(1)) / a.shape[1]
     k = int(np.argmin(score))
     return float(score[k]), k

@@ -178,3 +178,31 @@ def test_detect_then_add_thins_and_describes_the_submap_once():
         for name in ("_index", "_keys", "_descriptors", "_submaps", "_positions"):
             for x, y in zip(getattr(closer, name), getattr(plain, name)):
                 assert np.array_equal(x, y)
+
+
+def _shifted_copies_distance(a, b):
+    """descriptor_distance as every sector shift of b, materialised (the formula it replaces)."""
+    sectors = b.shape[1]
+    roll = (np.arange(sectors)[None, :] - np.arange(sectors)[:, None]) % sectors
+    shifts = b[:, roll].transpose(1, 0, 2)
+    dot = np.einsum("rs,krs->ks", a, shifts)
+    norm = np.linalg.norm(a, axis=0)[None] * np.linalg.norm(shifts, axis=1)
+    both = norm > 0
+    cos = np.where(both, dot / np.where(both, norm, 1.0), 0.0)
+    empty_both = (np.linalg.norm(a, axis=0)[None] == 0) & (np.linalg.norm(shifts, axis=1) == 0)
+    score = 1.0 - (cos.sum(1) + empty_both.sum(1)) / a.shape[1]
+    k = int(np.argmin(score))
+    return float(score[k]), k
+
+
+def test_descriptor_distance_is_the_shifted_copies_one_to_the_bit():
+    """0/1 descriptors, sparse and dense, with empty columns in one, the other and both, and b
+    a rolled copy of a: the same distance and shift as comparing every shifted copy of b."""
+    rng = np.random.default_rng(11)
+    for density in (0.05, 0.2, 0.6):
+        a = (rng.random((10, 60)) < density).astype(float)
+        b = (rng.random((10, 60)) < density).astype(float)
+        a[:, :5], b[:, 3:9] = 0.0, 0.0
+        for other in (b, np.roll(a, 7, axis=1)):
+            assert descriptor_distance(a, other) == _shifted_copies_distance(a, other)
+    assert descriptor_distance(a, np.roll(a, 7, axis=1)) == (0.0, 60 - 7)  # rolled back by 7
