@@ -218,31 +218,31 @@ class OccupancyGrid:
             raise ValueError(
                 f"ranges {len(ranges)}, angles {len(angles)}, weights {len(w)}: lengths differ"
             )
-        pose = np.asarray(pose, float)
-        length, d, short, w, hit, reach = _beams(
-            pose,
-            ranges,
-            angles,
-            w,
-            float(max_range),
-            bool(inf_is_free),
-            self.resolution,
-            max(0.5, free_margin / self.resolution),
-        )
-        if not len(length):
+        hit = np.isfinite(ranges) & (ranges > 0) & (ranges <= max_range)
+        clear = (np.isfinite(ranges) & (ranges > max_range)) | (inf_is_free & (ranges == np.inf))
+        use = (hit | clear) & (w > 0)
+        if not use.any():
             return
+        length = np.where(hit, ranges, max_range)[use] / self.resolution  # in cells from here on
+        hit, w = hit[use], w[use]
+        world_angle = pose[2] + angles[use]
+        d = np.stack([np.cos(world_angle), np.sin(world_angle)], axis=1)
         if not self.fixed:
+            ends = pose[:2] + d * (length[:, None] * self.resolution)
             self._grow_to(
-                np.minimum(pose[:2], reach[:2]) - self.resolution,
-                np.maximum(pose[:2], reach[2:]) + self.resolution,
+                np.minimum(pose[:2], ends.min(0)) - self.resolution,
+                np.maximum(pose[:2], ends.max(0)) + self.resolution,
             )
-        o = (pose[:2] - self.origin) / self.resolution  # (col, row) coordinates
+        o = (np.asarray(pose[:2], float) - self.origin) / self.resolution  # (col, row) coordinates
+        ends = o + d * length[:, None]
         h, w_cells = self.shape
-        lo, hi = _cell_box(o, d, length)  # (col, row) box of this scan
+        lo = np.floor(np.minimum(o, ends.min(0))).astype(np.int64)  # (col, row) box of this scan
+        hi = np.floor(np.maximum(o, ends.max(0))).astype(np.int64) + 1
         c0, r0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
         c1, r1 = min(int(hi[0]), w_cells), min(int(hi[1]), h)
         if r0 >= r1 or c0 >= c1:
             return
+        short = np.where(hit, max(0.5, free_margin / self.resolution), 0.5)
         best_free, best_hit = _strongest_updates(
             o, d, length, short, w, hit, r0, c0, r1 - r0, c1 - c0
         )
@@ -376,59 +376,6 @@ def read_pgm(path: str | Path) -> np.ndarray:
         raise ValueError(f"{path}: 16-bit PGM not supported (maxval {maxval})")
     pixels = np.frombuffer(data, np.uint8, count=w * h, offset=pos + 1)
     return pixels.reshape(h, w)
-
-
-@njit(cache=True, nogil=True)
-def _beams(pose, ranges, angles, w, max_range, inf_is_free, res, hit_short):  # pragma: no cover
-    """The beams a scan at ``pose`` updates, as numpy's masks and arithmetic would give them:
-    a finite range in (0, max_range] is a hit, one beyond (and +inf if ``inf_is_free``) clears
-    to ``max_range``, and only those with weight > 0 count. Returns their length in cells,
-    world direction (cos, sin), how many cells short of the end clearing stops (``hit_short``
-    for a hit, half a cell otherwise), weight, hit flag, and the world box of their end points
-    (xmin, ymin, xmax, ymax)."""
-    n = len(ranges)
-    keep = np.empty(n, np.int64)
-    m = 0
-    for b in range(n):
-        r = ranges[b]
-        finite = math.isfinite(r)
-        hit = finite and r > 0 and r <= max_range
-        clear = (finite and r > max_range) or (inf_is_free and r == np.inf)
-        if (hit or clear) and w[b] > 0:
-            keep[m] = b
-            m += 1
-    length = np.empty(m)
-    d = np.empty((m, 2))
-    short = np.empty(m)
-    weight = np.empty(m)
-    hits = np.empty(m, np.bool_)
-    reach = np.array([np.inf, np.inf, -np.inf, -np.inf])
-    for u in range(m):
-        b = keep[u]
-        r = ranges[b]
-        hit = r > 0 and r <= max_range  # finite here
-        length[u] = (r if hit else max_range) / res
-        a = pose[2] + angles[b]
-        d[u, 0], d[u, 1] = math.cos(a), math.sin(a)
-        short[u] = hit_short if hit else 0.5
-        weight[u], hits[u] = w[b], hit
-        step = length[u] * res
-        x, y = pose[0] + d[u, 0] * step, pose[1] + d[u, 1] * step
-        reach[0], reach[1] = min(reach[0], x), min(reach[1], y)
-        reach[2], reach[3] = max(reach[2], x), max(reach[3], y)
-    return length, d, short, weight, hits, reach
-
-
-@njit(cache=True, nogil=True)
-def _cell_box(o, d, length):  # pragma: no cover - compiled
-    """(col, row) cells [lo, hi) spanning ``o`` and the beams' end points ``o + d * length``."""
-    lo = np.array([o[0], o[1]])
-    hi = np.array([o[0], o[1]])
-    for u in range(len(length)):
-        for k in range(2):
-            e = o[k] + d[u, k] * length[u]
-            lo[k], hi[k] = min(lo[k], e), max(hi[k], e)
-    return np.floor(lo).astype(np.int64), np.floor(hi).astype(np.int64) + 1
 
 
 @njit(cache=True, nogil=True)
