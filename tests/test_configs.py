@@ -35,8 +35,9 @@ MODELS = {
     "ablation": AblationConfig,
     "demo": AblationConfig,
 }
-# the stages of the shipped model, in order: the same network and the same recordings (their headers
-# say so); the last one also has dead sensors in its training recordings
+# the stages of the shipped model, in order: the same network and the same kind of recordings (their
+# headers say so); some have dead sensors in their training recordings, the last two three times
+# as many training seeds
 SHIPPED_STAGES = (
     "train_default.yaml",
     "train_pose_finetune.yaml",
@@ -44,6 +45,8 @@ SHIPPED_STAGES = (
     "train_dead_sensors.yaml",
     "train_calibrated.yaml",
     "train_sequence.yaml",
+    "train_more.yaml",
+    "train_more_sequence.yaml",
 )
 
 
@@ -138,5 +141,8 @@ def test_every_training_stage_used_the_shipped_data_and_network(name):
     cfg = load_train(CONFIGS / name).model_dump(mode="json")
     for section in ("ring", "model"):
         assert cfg[section] == shipped[section], f"{name}: {section} is not the shipped model's"
-    same = {k: v for k, v in cfg["data"].items() if k != "dead_sensor_prob"}
-    assert same == {k: v for k, v in shipped["data"].items() if k != "dead_sensor_prob"}
+    varies = ("dead_sensor_prob", "train_seeds")
+    same = {k: v for k, v in cfg["data"].items() if k not in varies}
+    assert same == {k: v for k, v in shipped["data"].items() if k not in varies}
+    # the held-out checks read the shipped model's seeds: they must cover every stage's
+    assert cfg["data"]["train_seeds"] <= shipped["data"]["train_seeds"]
