@@ -160,6 +160,27 @@ def _anchored_with_bias(incremental: bool = True) -> tuple[PoseGraph, int]:
     return g, b
 
 
+def _turning_steps(native: bool, incremental_natives: bool = False):
+    """The anchored graph with a bias driven round a turning path (39 noisy steps of 0.3 m and 0.2
+    rad, the heading wrapping), a gyro turn factor a step (with its native stand-in if
+    ``native``); yields ``(graph, bias key, k)`` after each step's update."""
+    g, b = _anchored_with_bias()
+    g.incremental_natives = incremental_natives
+    gyro = Gyro.from_stream(_imu(0.4, 0.02, 1e-8, seconds=30.0), GyroConfig())
+    noise = np.random.default_rng(7)
+    for k in range(1, 40):
+        step = np.array([0.3, 0.0, 0.2]) + noise.normal(0, [0.02, 0.02, 0.05])
+        g.add_pose(k, se2.compose(g.pose(k - 1), step))
+        g.add_between(k - 1, k, step, np.diag([4e-4, 4e-4, 2.5e-3]))
+        turn = gyro.turn(0.5 * (k - 1), 0.5 * k)[0]
+        i, j = key(k - 1), key(k)
+        g.add_factor(
+            turn_factor(i, j, b, turn), native=linear_turn(i, j, b, turn) if native else None
+        )
+        g.update()
+        yield g, b, k
+
+
 def test_turn_factor_estimates_the_bias_from_a_standstill():
     """Ten frames at standstill (wheels: no motion, tight), the gyro reading a constant 0.01
     rad/s: the graph must attribute it to the bias, and then turn a later 1 rad correctly."""
@@ -216,18 +237,8 @@ def test_batch_with_native_stand_ins_is_the_python_factors_to_the_bit():
     batch over the Python factors (the stand-ins are made again at every iterate)."""
     solved = []
     for native in (False, True):
-        g, b = _anchored_with_bias()
-        gyro = Gyro.from_stream(_imu(0.4, 0.02, 1e-8, seconds=30.0), GyroConfig())
-        noise = np.random.default_rng(7)
-        for k in range(1, 40):
-            step = np.array([0.3, 0.0, 0.2]) + noise.normal(0, [0.02, 0.02, 0.05])
-            g.add_pose(k, se2.compose(g.pose(k - 1), step))
-            g.add_between(k - 1, k, step, np.diag([4e-4, 4e-4, 2.5e-3]))
-            turn = gyro.turn(0.5 * (k - 1), 0.5 * k)[0]
-            i, j = key(k - 1), key(k)
-            stand_in = linear_turn(i, j, b, turn) if native else None
-            g.add_factor(turn_factor(i, j, b, turn), native=stand_in)
-            g.update()
+        for g, b, _ in _turning_steps(native):
+            pass
         g.add_loop(0, 31, np.array([0.0, 0.0, 0.2]), np.eye(3) * 1e-3)
         g.optimize()
         solved.append((g.estimate(), g.vector(b)))
@@ -245,19 +256,8 @@ def test_isam2_on_native_stand_ins_tracks_the_python_factors():
     factors."""
     runs = []
     for natives in (False, True):
-        g, b = _anchored_with_bias()
-        g.incremental_natives = natives
-        gyro = Gyro.from_stream(_imu(0.4, 0.02, 1e-8, seconds=30.0), GyroConfig())
-        noise = np.random.default_rng(7)
         track = []
-        for k in range(1, 40):
-            step = np.array([0.3, 0.0, 0.2]) + noise.normal(0, [0.02, 0.02, 0.05])
-            g.add_pose(k, se2.compose(g.pose(k - 1), step))
-            g.add_between(k - 1, k, step, np.diag([4e-4, 4e-4, 2.5e-3]))
-            turn = gyro.turn(0.5 * (k - 1), 0.5 * k)[0]
-            i, j = key(k - 1), key(k)
-            g.add_factor(turn_factor(i, j, b, turn), native=linear_turn(i, j, b, turn))
-            g.update()
+        for g, b, k in _turning_steps(True, incremental_natives=natives):
             track.append(np.r_[g.pose(k), g.vector(b)])
         before = g.estimate()
         g.add_loop(0, 31, np.array([0.0, 0.0, 0.2]), np.eye(3) * 1e-3)
