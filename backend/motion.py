@@ -22,7 +22,6 @@ average out, the bias does not).
 
 from __future__ import annotations
 
-import math
 from bisect import bisect_left, bisect_right
 from dataclasses import dataclass
 from typing import Annotated
@@ -262,71 +261,19 @@ def inflate(cov: np.ndarray, factors) -> np.ndarray:
     return cov * d[:, None] * d[None, :]
 
 
-def _log(rel: np.ndarray) -> tuple[float, float, float]:
-    """:func:`egst_graph.se2.log` of one pose in Python floats: the same operations in the same
-    order (math's sin and cos are the ones numpy calls), so the same bits."""
-    x, y, th = float(rel[0]), float(rel[1]), float(rel[2])
-    half = 0.5 * th
-    a = 1.0 - th**2 / 12.0 if abs(th) < 1e-8 else half * math.cos(half) / math.sin(half)
-    return a * x + half * y, -half * x + a * y, th
-
-
-def _exp(v: np.ndarray) -> np.ndarray:
-    """:func:`egst_graph.se2.exp` of one tangent, as :func:`_log`."""
-    vx, vy, th = float(v[0]), float(v[1]), float(v[2])
-    if abs(th) < 1e-8:
-        a, b = 1.0 - th**2 / 6.0, 0.5 * th
-    else:
-        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th
-    return np.array([a * vx - b * vy, b * vx + a * vy, th])
-
-
-# (rel, cov) bytes -> (cov^-1, cov^-1 @ log(rel)): the mapper fuses each frame's sources twice
-# (without and with the gyro); keyed on the values themselves, so never stale
-_weights: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
-
-
-def _weighted(m: Motion) -> tuple[np.ndarray, np.ndarray]:
-    k = m.rel.tobytes() + m.cov.tobytes()
-    hit = _weights.get(k)
-    if hit is None or m.rel.dtype != np.float64 or m.cov.dtype != np.float64:
-        w = np.linalg.inv(m.cov)
-        hit = w, w @ np.array(_log(m.rel))
-        if len(_weights) >= 8:
-            _weights.clear()
-        _weights[k] = hit
-    return hit
-
-
-def _full_rank(info: np.ndarray) -> bool:
-    """``np.linalg.matrix_rank(info) == 3``, deciding the same in every case: a 3x3 matrix whose
-    determinant is not tiny against its Frobenius norm cubed has a smallest singular value
-    (>= |det| / |A|_F^2) far above matrix_rank's threshold (3 eps s_max, s_max <= |A|_F), by
-    margins (1e-10 against 7e-16) far beyond either side's rounding; every other matrix, and a
-    non-finite or badly scaled one, is put to matrix_rank itself."""
-    rows = info.tolist()
-    f = math.sqrt(sum(v * v for row in rows for v in row))  # Python floats: no overflow warning
-    if 1e-50 < f < 1e50:
-        (a, b, c), (d, e, g), (h, i, j) = rows
-        det = a * (e * j - g * i) - b * (d * j - g * h) + c * (d * i - e * h)
-        if abs(det) > 1e-10 * f**3:
-            return True
-    return bool(np.linalg.matrix_rank(info) == 3)
-
-
 def fuse(motions: list[Motion], turn: Turn | None = None, bias: float = 0.0) -> Motion:
     """The information-weighted mean of relative poses (in the tangent space, where one frame's
     small motion is nearly linear) and optionally a gyro turn ``turn.measured - bias * turn.dt``."""
     info = np.zeros((3, 3))
     vec = np.zeros(3)
     for m in motions:
-        w, wl = _weighted(m)
+        w = np.linalg.inv(m.cov)
         info += w
-        vec += wl
+        vec += w @ se2.log(m.rel)
     if turn is not None:
         info[2, 2] += 1.0 / turn.var
         vec[2] += (turn.measured - bias * turn.dt) / turn.var
-    if not _full_rank(info):
+    if np.linalg.matrix_rank(info) < 3:
         raise ValueError("these sources do not fix x, y and yaw: a gyro needs learned or wheel")
     cov = np.linalg.inv(info)
-    return Motion(_exp(cov @ vec), 0.5 * (cov + cov.T))
+    return Motion(se2.exp(cov @ vec), 0.5 * (cov + cov.T))

@@ -363,28 +363,3 @@ def test_missing_odometry_is_reported_and_the_run_goes_on(recording):
     assert any("wheel odometry does not cover" in e for e in mapper.events)
     with pytest.raises(ValueError, match="the wheels must give the motion"):
         Mapper(rec.ring, MapperConfig(), gyro=Gyro(GyroConfig()), learned=False)
-
-
-def test_fuse_rank_decision_matches_matrix_rank():
-    """fuse's closed-form rank test decides as np.linalg.matrix_rank on random, scaled,
-    rank-deficient, nearly singular, non-finite and badly scaled information matrices."""
-    from backend.motion import _full_rank
-
-    rng = np.random.default_rng(11)
-    cases = [np.zeros((3, 3)), np.eye(3), np.diag([1.0, 1.0, 0.0]), np.diag([1e300, 1.0, 1.0])]
-    cases += [np.diag([1e-200, 1e-200, 1e-200]), np.full((3, 3), np.nan), np.diag([np.inf, 1, 1])]
-    for _ in range(3000):
-        a = rng.normal(size=(3, 3)) * 10.0 ** rng.uniform(-8, 8)
-        rank = rng.integers(0, 4)
-        u, _, vt = np.linalg.svd(a)
-        s = 10.0 ** rng.uniform(-20, 8, 3)
-        s[rank:] = [0.0, 1e-17 * s[0], 3e-16 * s[0], 1e-12 * s[0]][rng.integers(0, 4)]
-        cases += [a, a @ a.T, (u * s) @ vt, (u * s) @ u.T]
-    for info in cases:
-        try:
-            expected = np.linalg.matrix_rank(info) == 3
-        except np.linalg.LinAlgError as err:
-            with pytest.raises(np.linalg.LinAlgError, match=str(err)):
-                _full_rank(info)
-            continue
-        assert _full_rank(info) == expected, info
