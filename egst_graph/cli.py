@@ -308,6 +308,26 @@ def calibrate(
         recalibrate(model, load_config(config), out)
 
 
+@app.command(epilog=_example("egst recipe configs/recipe.yaml --out runs/recipe"))
+def recipe(
+    config: str = typer.Argument(..., help="recipe YAML, e.g. configs/recipe.yaml"),
+    out: str = typer.Option(
+        ..., "--out", help="run folder: a folder per stage, its configs, times.json, the cache"
+    ),
+) -> None:
+    """Train the front end's whole recipe, stage after stage; run it again to continue one that
+    stopped (finished stages are kept)."""
+    _check_writable(out)
+
+    from frontend.recipe import StageFailed, load_recipe, run_recipe
+
+    with user_errors(out):
+        try:
+            run_recipe(load_recipe(config), out)
+        except StageFailed as err:
+            fail(str(err))
+
+
 @app.command(epilog=_example("egst frontend out/rec --out out/paper"))
 def frontend(
     rec: str = typer.Argument(..., help="a recording (ROS 2 bag folder, .mcap or .db3)"),

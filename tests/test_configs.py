@@ -17,6 +17,7 @@ from eval.ablation import AblationConfig
 from eval.ablation import load_config as load_ablation
 from frontend.checkpoint import model_paths
 from frontend.inference import DEFAULT_MODEL
+from frontend.recipe import RecipeConfig, load_recipe
 from frontend.train import TrainConfig
 from frontend.train import load_config as load_train
 
@@ -27,6 +28,7 @@ LOADERS = {
     "train_": load_train,
     "ablation": load_ablation,
     "demo": load_ablation,
+    "recipe": load_recipe,
 }
 MODELS = {
     "map_": MapperConfig,
@@ -34,20 +36,12 @@ MODELS = {
     "train_": TrainConfig,
     "ablation": AblationConfig,
     "demo": AblationConfig,
+    "recipe": RecipeConfig,
 }
-# the stages of the shipped model, in order: the same network and the same kind of recordings (their
-# headers say so); some have dead sensors in their training recordings, the last two three times
-# as many training seeds
-SHIPPED_STAGES = (
-    "train_default.yaml",
-    "train_pose_finetune.yaml",
-    "train_pose_finetune2.yaml",
-    "train_dead_sensors.yaml",
-    "train_calibrated.yaml",
-    "train_sequence.yaml",
-    "train_more.yaml",
-    "train_more_sequence.yaml",
-)
+# the stages of the shipped model, in order (the recipe): the same network and the same kind of
+# recordings; some have dead sensors in their training recordings, the last two three times as
+# many training seeds
+SHIPPED_STAGES = tuple(Path(s.train).name for s in load_recipe(CONFIGS / "recipe.yaml").stages)
 
 
 def _shipped_config() -> dict[str, Any]:
