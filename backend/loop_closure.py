@@ -146,6 +146,15 @@ def descriptor_distance(a: np.ndarray, b: np.ndarray) -> tuple[float, int]:
     return float(score[k]), k
 
 
+@dataclass(frozen=True)
+class Keyframe:
+    """A keyframe's submap as the loop closer compares it: one point per voxel, and their polar
+    descriptor (made once: the mapper detects from a keyframe, then adds it)."""
+
+    points: np.ndarray  # (N, 2), in the keyframe's own frame
+    descriptor: np.ndarray  # (rings, sectors) occupancy
+
+
 class LoopCloser:
     """Keeps keyframe descriptors and submaps; proposes verified loops for a new keyframe."""
 
@@ -159,8 +168,6 @@ class LoopCloser:
         self._submaps: list[np.ndarray] = []
         self._positions: list[np.ndarray] = []  # keyframe estimates, for the search radius
         self._targets: OrderedDict[int, LocalMap] = OrderedDict()  # by keyframe, newest use last
-        # the last submap given (detect, then add, see the same one): it, thinned, its descriptor
-        self._prepared: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None
 
     def __len__(self) -> int:
         return len(self._index)
@@ -169,31 +176,18 @@ class LoopCloser:
         """One point per voxel: the fractions below then measure wall length, not beam density."""
         return points[np.sort(one_per_voxel(points, voxel or self.cfg.voxel_size))]
 
-    def _thinned(self, submap: np.ndarray) -> np.ndarray:
-        """:meth:`_thin` of ``submap``, once for the same array in :meth:`detect` and :meth:`add`."""
-        p = self._prepared
-        if p is None or p[0] is not submap:
-            p = self._prepared = (submap, self._thin(submap), None)
-        return p[1]
+    def keyframe(self, submap: np.ndarray) -> Keyframe:
+        """``submap`` (points in the keyframe's frame) as :meth:`detect` and :meth:`add` read it."""
+        points = self._thin(submap)
+        descriptor = polar_descriptor(points, self.cfg.rings, self.cfg.sectors, self.max_range)
+        return Keyframe(points, descriptor)
 
-    def _descriptor(self, submap: np.ndarray) -> np.ndarray:
-        """The polar descriptor of ``submap``'s :meth:`_thinned` points, once for the same array."""
-        thinned = self._thinned(submap)
-        d = self._prepared[2]
-        if d is None:
-            d = polar_descriptor(thinned, self.cfg.rings, self.cfg.sectors, self.max_range)
-            self._prepared = (submap, thinned, d)
-        return d
-
-    def add(self, index: int, submap: np.ndarray, pose: np.ndarray) -> None:
-        """Remember keyframe ``index`` by its submap points (in its own frame) and its pose."""
-        d = self._descriptor(submap)
-        submap = self._thinned(submap)
-        self._prepared = None
+    def add(self, index: int, key: Keyframe, pose: np.ndarray) -> None:
+        """Remember keyframe ``index`` by its submap and its pose."""
         self._index.append(index)
-        self._descriptors.append(d.astype(bool))
-        self._keys.append(d.mean(1))
-        self._submaps.append(submap.astype(np.float32))
+        self._descriptors.append(key.descriptor.astype(bool))
+        self._keys.append(key.descriptor.mean(1))
+        self._submaps.append(key.points.astype(np.float32))
         self._positions.append(np.asarray(pose[:2], float))
 
     def refresh(self, poses) -> None:
@@ -219,14 +213,13 @@ class LoopCloser:
             values = getattr(self, name)
             setattr(self, name, [values[n] for n in keep])
 
-    def detect(self, index: int, submap: np.ndarray, poses) -> Loop | None:
+    def detect(self, index: int, key: Keyframe, poses) -> Loop | None:
         """The best verified loop from keyframe ``index`` to an older one, or None.
 
         ``poses[i]`` is the current estimate of pose i; it is read for ``index`` and for the few
         candidates that get verified (the search radius uses the keyframes' stored positions).
         """
-        cfg = self.cfg
-        raw, submap = submap, self._thinned(submap)
+        cfg, submap, desc = self.cfg, key.points, key.descriptor
         if not self._index or len(submap) < self.matcher.cfg.min_points:
             return None
         here = poses[index]
@@ -238,7 +231,6 @@ class LoopCloser:
         old = np.flatnonzero(ok)
         if len(old) == 0:
             return None
-        desc = self._descriptor(raw)
         ring_gap = np.abs(np.asarray(self._keys)[old] - desc.mean(1)).sum(1)
         scored = sorted(
             (*descriptor_distance(desc, self._descriptors[n].astype(float)), n)

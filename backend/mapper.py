@@ -661,8 +661,9 @@ class Mapper:
         near = world[np.linalg.norm(world - pose[:2], axis=1) <= self.geometry.max_range]
         submap = se2.transform_points(se2.inverse(pose), near)
         quiet = k - self._last_loop >= self.cfg.loops.cooldown
-        loop = self.loops.detect(k, submap, _PoseLookup(self.pose_of)) if quiet else None
-        self.loops.add(k, submap, pose)
+        key = self.loops.keyframe(submap)
+        loop = self.loops.detect(k, key, _PoseLookup(self.pose_of)) if quiet else None
+        self.loops.add(k, key, pose)
         if loop is not None:
             self.add_loop(
                 loop.i,

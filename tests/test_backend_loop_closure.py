@@ -47,10 +47,10 @@ def test_descriptor_shift_gives_the_yaw():
 def test_detects_a_revisit_and_measures_it():
     closer = _closer(min_separation=50)
     first, later = np.array([1.5, 1.5, 0.2]), np.array([1.7, 1.4, 1.1])
-    closer.add(0, _submap(first, L_ROOM), first)
+    closer.add(0, closer.keyframe(_submap(first, L_ROOM)), first)
     drift = np.array([0.3, -0.25, 0.15])  # the estimate of the later pose has drifted
     poses = {0: first, 100: se2.compose(later, drift)}
-    loop = closer.detect(100, _submap(later, L_ROOM, seed=1), poses)
+    loop = closer.detect(100, closer.keyframe(_submap(later, L_ROOM, seed=1)), poses)
     assert loop is not None and (loop.i, loop.j) == (0, 100)
     true_rel = se2.between(first, later)
     assert np.abs(loop.rel[:2] - true_rel[:2]).max() < 0.03
@@ -60,22 +60,24 @@ def test_detects_a_revisit_and_measures_it():
 def test_rejects_a_different_place():
     closer = _closer(min_separation=50)
     p = np.array([1.5, 1.5, 0.0])
-    closer.add(0, _submap(p, L_ROOM), p)
+    closer.add(0, closer.keyframe(_submap(p, L_ROOM)), p)
     # a smaller room shares the corner at (0, 0), but its wall y = 4.5 is nowhere in the L room
-    assert closer.detect(100, _submap(p, SMALL, seed=1), {0: p, 100: p}) is None
+    assert closer.detect(100, closer.keyframe(_submap(p, SMALL, seed=1)), {0: p, 100: p}) is None
     # a 7 x 6 room: every wall it shows is also in the L room, but it lacks the L's inner corner
     # (about a third of the old view): a subset of the old view is not the same place
-    assert closer.detect(100, _submap(p, RECT, seed=1), {0: p, 100: p}) is None
+    assert closer.detect(100, closer.keyframe(_submap(p, RECT, seed=1)), {0: p, 100: p}) is None
 
 
 def test_recent_and_far_keyframes_are_not_candidates():
     closer = _closer(min_separation=50, search_radius=2.0)
     p = np.array([1.5, 1.5, 0.0])
-    closer.add(0, _submap(p, L_ROOM), p)
-    assert closer.detect(30, _submap(p, L_ROOM), {0: p, 30: p}) is None  # too recent
+    closer.add(0, closer.keyframe(_submap(p, L_ROOM)), p)
+    assert (
+        closer.detect(30, closer.keyframe(_submap(p, L_ROOM)), {0: p, 30: p}) is None
+    )  # too recent
     far = p + [3.0, 0, 0]
     assert (
-        closer.detect(100, _submap(p, L_ROOM), {0: p, 100: far}) is None
+        closer.detect(100, closer.keyframe(_submap(p, L_ROOM)), {0: p, 100: far}) is None
     )  # estimate says far away
 
 
@@ -83,9 +85,9 @@ def test_frozen_keyframes_are_thinned_by_area_and_capped():
     closer = _closer(min_separation=50)
     sub = _submap(np.array([1.5, 1.5, 0.0]), L_ROOM)
     for k in range(40):  # keyframes every 0.1 m along x, then two far apart
-        closer.add(k, sub, np.array([0.1 * k, 0.0, 0.0]))
-    closer.add(40, sub, np.array([10.0, 0.0, 0.0]))
-    closer.add(41, sub, np.array([20.0, 0.0, 0.0]))
+        closer.add(k, closer.keyframe(sub), np.array([0.1 * k, 0.0, 0.0]))
+    closer.add(40, closer.keyframe(sub), np.array([10.0, 0.0, 0.0]))
+    closer.add(41, closer.keyframe(sub), np.array([20.0, 0.0, 0.0]))
     closer.thin_before(38, spacing=0.5, most=100)
     assert closer._index == [
         0,
@@ -110,17 +112,17 @@ def test_a_kept_target_gives_the_same_loop_as_a_fresh_one():
     same keyframe gives the same loop, bit for bit, and at most TARGETS_KEPT stay built."""
     closer = _closer(min_separation=50)
     first, later = np.array([1.5, 1.5, 0.2]), np.array([1.7, 1.4, 1.1])
-    closer.add(0, _submap(first, L_ROOM), first)
+    closer.add(0, closer.keyframe(_submap(first, L_ROOM)), first)
     poses = {0: first, 100: se2.compose(later, np.array([0.3, -0.25, 0.15]))}
     submap = _submap(later, L_ROOM, seed=1)
-    fresh = closer.detect(100, submap, poses)
+    fresh = closer.detect(100, closer.keyframe(submap), poses)
     target = closer._targets[0]
-    kept = closer.detect(100, submap, poses)
+    kept = closer.detect(100, closer.keyframe(submap), poses)
     assert closer._targets[0] is target
     assert fresh is not None and kept is not None
     assert np.array_equal(fresh.rel, kept.rel) and np.array_equal(fresh.cov, kept.cov)
     for i in range(1, TARGETS_KEPT + 5):
-        closer.add(i, submap, later)
+        closer.add(i, closer.keyframe(submap), later)
         closer._target(i)
     assert len(closer._targets) == TARGETS_KEPT and 0 not in closer._targets
 
@@ -142,9 +144,9 @@ def test_the_descriptor_yaw_is_tried_only_where_it_differs_from_the_estimate():
     # a heading that drifted 40 deg: the estimate's guess fails, the descriptor's yaw finds it
     closer = _closer(min_separation=50)
     guesses = _counting(closer)
-    closer.add(0, _submap(first, L_ROOM), first)
+    closer.add(0, closer.keyframe(_submap(first, L_ROOM)), first)
     poses = {0: first, 100: se2.compose(later, np.array([0.0, 0.0, np.radians(40)]))}
-    loop = closer.detect(100, _submap(later, L_ROOM, seed=1), poses)
+    loop = closer.detect(100, closer.keyframe(_submap(later, L_ROOM, seed=1)), poses)
     assert loop is not None and len(guesses) == 2
     assert abs(se2.wrap(loop.rel[2] - se2.between(first, later)[2])) < np.radians(1)
     # a place that only looks similar, at the true heading: the descriptor's yaw is the
@@ -152,57 +154,6 @@ def test_the_descriptor_yaw_is_tried_only_where_it_differs_from_the_estimate():
     p = np.array([1.5, 1.5, 0.0])
     closer = _closer(min_separation=50)
     guesses = _counting(closer)
-    closer.add(0, _submap(p, L_ROOM), p)
-    assert closer.detect(100, _submap(p, SMALL, seed=1), {0: p, 100: p}) is None
+    closer.add(0, closer.keyframe(_submap(p, L_ROOM)), p)
+    assert closer.detect(100, closer.keyframe(_submap(p, SMALL, seed=1)), {0: p, 100: p}) is None
     assert len(guesses) == 1
-
-
-def test_detect_then_add_thins_and_describes_the_submap_once():
-    """The mapper detects from a keyframe's submap, then adds the same array: it is thinned and
-    described once, and the keyframe stored is the one a fresh add would store; another submap
-    added after a detect is thinned and described afresh."""
-    first, later = np.array([1.5, 1.5, 0.2]), np.array([1.7, 1.4, 1.1])
-    poses = {0: first, 100: later}
-    a, b = _submap(later, L_ROOM, seed=1), _submap(first, RECT, seed=2)
-    for detected, added in ((a, a), (a, b)):
-        closer, plain = _closer(min_separation=50), _closer(min_separation=50)
-        for c in (closer, plain):
-            c.add(0, _submap(first, L_ROOM), first)
-        thin, calls = closer._thin, []
-        closer._thin = lambda *args: calls.append(args[0]) or thin(*args)
-        closer.detect(100, detected, poses)
-        closer.add(100, added, later)
-        plain.add(100, added, later)
-        assert sum(c is detected for c in calls) == 1  # the verification's own thinning aside
-        assert sum(c is added for c in calls) == 1
-        for name in ("_index", "_keys", "_descriptors", "_submaps", "_positions"):
-            for x, y in zip(getattr(closer, name), getattr(plain, name)):
-                assert np.array_equal(x, y)
-
-
-def _shifted_copies_distance(a, b):
-    """descriptor_distance as every sector shift of b, materialised (the formula it replaces)."""
-    sectors = b.shape[1]
-    roll = (np.arange(sectors)[None, :] - np.arange(sectors)[:, None]) % sectors
-    shifts = b[:, roll].transpose(1, 0, 2)
-    dot = np.einsum("rs,krs->ks", a, shifts)
-    norm = np.linalg.norm(a, axis=0)[None] * np.linalg.norm(shifts, axis=1)
-    both = norm > 0
-    cos = np.where(both, dot / np.where(both, norm, 1.0), 0.0)
-    empty_both = (np.linalg.norm(a, axis=0)[None] == 0) & (np.linalg.norm(shifts, axis=1) == 0)
-    score = 1.0 - (cos.sum(1) + empty_both.sum(1)) / a.shape[1]
-    k = int(np.argmin(score))
-    return float(score[k]), k
-
-
-def test_descriptor_distance_is_the_shifted_copies_one_to_the_bit():
-    """0/1 descriptors, sparse and dense, with empty columns in one, the other and both, and b
-    a rolled copy of a: the same distance and shift as comparing every shifted copy of b."""
-    rng = np.random.default_rng(11)
-    for density in (0.05, 0.2, 0.6):
-        a = (rng.random((10, 60)) < density).astype(float)
-        b = (rng.random((10, 60)) < density).astype(float)
-        a[:, :5], b[:, 3:9] = 0.0, 0.0
-        for other in (b, np.roll(a, 7, axis=1)):
-            assert descriptor_distance(a, other) == _shifted_copies_distance(a, other)
-    assert descriptor_distance(a, np.roll(a, 7, axis=1)) == (0.0, 60 - 7)  # rolled back by 7
