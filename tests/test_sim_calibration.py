@@ -1,9 +1,42 @@
-"""The sim-to-real bench's statistics and its UCI reader, on hand-made readings with known answers."""
+"""The sim-to-real bench's statistics, its UCI reader and its office files, and the office search,
+on hand-made readings and rooms with known answers."""
+
+from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from eval.bench.sim_calibration import BINS, FOLLOWED_SENSOR, followed_wall, load_uci, statistics
+from egst_graph.config import ConfigError
+from eval.bench.office_search import (
+    N_PIECES,
+    SIZE,
+    Bounds,
+    Candidate,
+    Spec,
+    dump,
+    mutate,
+    random_candidate,
+    score,
+)
+from eval.bench.office_search import office as search_office
+from eval.bench.sim_calibration import (
+    BINS,
+    FOLLOWED_SENSOR,
+    LANE_MARGIN,
+    OFFICE_FILE,
+    Office,
+    Piece,
+    followed_wall,
+    lane,
+    lane_intrusions,
+    load_office,
+    load_uci,
+    simulate,
+    statistics,
+    weave_from,
+)
+from eval.bench.sim_calibration import parser as bench_parser
 
 INF = np.inf
 
@@ -63,3 +96,130 @@ def test_followed_wall_reads_distance_weave_and_lap_off_the_wall_side_sensor():
 def test_followed_wall_refuses_a_ring_that_never_sees_the_wall():
     with pytest.raises(ValueError, match="sensor 9: fewer than 10 echoes nearer than 1.0 m"):
         followed_wall(_ring(np.full(100, INF)), 10.0, ring_radius=0.27)
+
+
+# --- the office: a YAML file of a room and its furniture -------------------------------------------
+
+UCI_CSV = Path(__file__).resolve().parents[2] / "shared/data/ultrasonic/uci-wall-following-24.csv"
+WEAVE = 0.21  # m: the real ring's weave amplitude (followed_wall on the UCI CSV: 0.211)
+
+
+def _bench_args(**kw):
+    argv = ["real.csv", "--weave", str(kw.pop("weave", WEAVE)), "--weave-period", "18.8"]
+    for key, value in kw.items():
+        argv += [f"--{key.replace('_', '-')}", str(value)]
+    return bench_parser().parse_args(argv)
+
+
+def test_the_shipped_office_loads_into_a_world_with_its_furniture_clear_of_the_lane():
+    office = load_office(OFFICE_FILE)
+    world = office.world()
+    width, height = office.room
+    assert np.allclose(world.bounds, [0, 0, width, height])
+    assert len(world.segments) == 4 + sum(len(p.segments()) for p in office.pieces)
+    assert N_PIECES[0] <= len(office.pieces) <= N_PIECES[1]
+    args = _bench_args()
+    half_width = args.weave + args.ring_radius + LANE_MARGIN
+    assert lane_intrusions(office, lane(width, height, args.wall_distance), half_width) == []
+
+
+def test_an_office_file_with_a_bad_key_or_piece_is_refused_naming_it(tmp_path):
+    path = tmp_path / "office.yaml"
+    path.write_text(
+        "room: [4, 4]\n"
+        "pieces:\n"
+        "  - {name: desk, material: wood, polygon: [[1, 1], [2, 1], [2, 2]]}\n"
+        "  - {name: bin, material: glass, circle: [2, 2, 0.3]}\n"
+    )
+    with pytest.raises(ConfigError, match=r"pieces\.1\.material: Input should be 'plaster'"):
+        load_office(path)
+    path.write_text("room: [4, 4]\npieces:\n  - {name: desk, material: wood}\n")
+    with pytest.raises(ConfigError, match="piece 'desk': give either polygon or circle"):
+        load_office(path)
+    path.write_text(
+        "room: [4, 4]\npieces:\n  - {name: table, material: wood, circle: [3.9, 2, 0.3]}\n"
+    )
+    with pytest.raises(ConfigError, match=r"pieces\.0 \('table'\) reaches outside the room"):
+        load_office(path)
+    path.write_text("room: [4, 4]\ndoors: 2\n")
+    with pytest.raises(ConfigError, match="doors: unknown key"):
+        load_office(path)
+
+
+def test_the_bench_refuses_furniture_in_the_wall_followers_lane():
+    chair = Piece(name="chair", material="wood", circle=(2.0, 1.2, 0.2))  # path at y = 0.9
+    office = Office(room=(4.4, 4.6), pieces=[chair])
+    with pytest.raises(
+        ValueError, match=r"within 0\.58 m of the wall follower's path: chair \(0\.10 m\)"
+    ):
+        simulate(office, _bench_args())
+    # the same chair clear of a narrower weave's lane: then it is the weave that decides
+    assert lane_intrusions(office, lane(4.4, 4.6, 0.9), 0.05) == []
+
+
+# --- the search ---------------------------------------------------------------------------------------
+
+
+def test_the_search_score_is_zero_for_identical_statistics_and_grows_with_a_mismatch():
+    real = np.array([0.15, 0.03, 0.05, 0.32, 0.2, 0.18, 0.09, 0.08, 0.04, 0.02, 0.02, 0.01])
+    assert score(real, real) == 0.0
+    worse = real.copy()
+    worse[-1] *= 1.5  # the smallest bin half again: 50 %
+    assert score(worse, real) == pytest.approx(0.5)
+    worse[3] *= 0.2  # a big bin 80 % short: now the worst
+    assert score(worse, real) == pytest.approx(0.8)
+    assert score(real * 1.1, real) == pytest.approx(0.1)
+
+
+def _bounds():
+    return Bounds(width=(4.2, 4.6), path_length=(9.0, 11.0), clearance=0.9, half_width=0.58)
+
+
+def test_bounds_length_gives_the_lane_the_lap_asks_for():
+    b = _bounds()
+    for width, path_length in ((4.2, 9.0), (4.6, 11.0)):
+        loop = lane(width, b.length(width, path_length), b.clearance)
+        perimeter = np.linalg.norm(np.diff(loop, axis=0, append=loop[:1]), axis=1).sum()
+        assert perimeter == pytest.approx(path_length, abs=0.02)
+
+
+def test_random_offices_are_plausible_and_clear_of_the_lane():
+    b, rng = _bounds(), np.random.default_rng(3)
+    for _ in range(5):
+        c, office = random_candidate(rng, b)
+        width, height = office.room
+        assert (
+            b.width[0] <= width <= b.width[1] and N_PIECES[0] <= len(office.pieces) <= N_PIECES[1]
+        )
+        assert lane_intrusions(office, lane(width, height, b.clearance), b.half_width) == []
+        for p in office.pieces:
+            extent = np.ptp(p.points(), axis=0).max()
+            assert SIZE[0] - 1e-6 <= extent <= np.hypot(SIZE[1], SIZE[1]) + 1e-6
+        c2, mutated = mutate(rng, c, b)
+        assert mutated is not None and c2 != c
+
+
+def test_the_search_refuses_overlapping_pieces_and_writes_a_file_the_bench_loads(tmp_path):
+    b = _bounds()
+    desk = Spec("box", "wood", (2.2, 2.3, 1.0, 0.6, 0.0))
+    bin_ = Spec("round", "metal", (2.2, 2.3, 0.2))  # under the desk
+    cupboard = Spec("wall", "wood", (0, 1.0, 1.2, 0.3))  # against the bottom wall
+    assert search_office(Candidate(4.4, 10.0, (desk, bin_)), b) is None
+    assert search_office(Candidate(4.4, 10.0, (desk, replace(bin_, p=(1.2, 2.3, 0.2)))), b) is None
+    good = search_office(Candidate(4.4, 10.0, (desk, cupboard)), b)
+    assert good is not None
+    path = tmp_path / "office.yaml"
+    dump(good, path, "a test office\nsecond line")
+    assert path.read_text().startswith("# a test office\n# second line\n")
+    assert load_office(path) == good
+
+
+@pytest.mark.skipif(not UCI_CSV.is_file(), reason=f"{UCI_CSV} (the real ring's data) is absent")
+def test_the_benchs_weave_is_the_real_rings_and_the_shipped_office_leaves_it_room():
+    args = bench_parser().parse_args([str(UCI_CSV)])
+    weave_from(load_uci(UCI_CSV), args)
+    assert args.weave == pytest.approx(WEAVE, abs=0.005)
+    assert args.weave_period == pytest.approx(18.8, abs=0.1)
+    office = load_office(OFFICE_FILE)
+    loop = lane(*office.room, args.wall_distance)
+    assert lane_intrusions(office, loop, args.weave + args.ring_radius + LANE_MARGIN) == []

@@ -3,8 +3,10 @@
     .venv/bin/python -m eval.bench.sim_calibration ../shared/data/ultrasonic/uci-wall-following-24.csv
 
 Takes every second real sensor (a 12 x 30 deg ring like ours), simulates a comparable scene (an
-office-like room of plaster and wood, a few pieces of furniture, the robot following the walls
-clockwise with the wall on its left, the ring read at the data's rate) and prints, side by side,
+office: a rectangular room and its furniture from a YAML file, ``--office``, by default
+configs/uci_office.yaml, which ``eval.bench.office_search`` found; the robot following the walls
+clockwise with the wall on its left, weaving as the real one does, the ring read at the data's
+rate) and prints, side by side,
 the statistics a robotics engineer would compare: no-echo rate overall and per sensor direction,
 the range distribution of the echoes (deciles and a binned histogram), frame-to-frame jitter
 (median |difference| of consecutive readings of a sensor, both echoes) and the flicker rate
@@ -19,19 +21,25 @@ import argparse
 import sys
 from functools import partial
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
+from pydantic import Field, model_validator
 
-from egst_graph.config import RingConfig, UltrasonicConfig
+from egst_graph.config import ConfigError, RingConfig, UltrasonicConfig, _Section, build, load_yaml
 from egst_graph.frames import PoseStream, assemble_frames
 from egst_graph.sim.sensors.ultrasonic import simulate_ultrasonic
-from egst_graph.sim.world import World, circle_segments, material_id, polygon_segments
+from egst_graph.sim.world import World, material_id, point_segment_distance, polygon_segments
 
 UCI_SENSORS = 24
 UCI_NO_ECHO = 5.0  # the data set's "no echo" reading (its README)
 BINS = np.arange(0.0, 5.01, 0.5)
 FOLLOWED_SENSOR = 9  # faces 270 deg clockwise: the left, where the followed wall is
 NEAR_WALL = 1.0  # m: echoes of the followed-wall sensor nearer than this are the wall itself
+OFFICE_FILE = Path(__file__).resolve().parents[2] / "configs" / "uci_office.yaml"
+OFFICE_MATERIALS = ("plaster", "foam_brick", "wood", "metal")  # an office's (world.MATERIALS)
+CIRCLE_SIDES = 16
+LANE_MARGIN = 0.1  # m kept between the robot's ring, at the far end of its weave, and furniture
 
 
 def load_uci(path: Path) -> np.ndarray:
@@ -50,51 +58,80 @@ def load_uci(path: Path) -> np.ndarray:
     return np.where(ring >= UCI_NO_ECHO, np.inf, ring)
 
 
-def office(width: float, height: float) -> World:
-    """A plain office: plaster walls, a wooden door and cupboard along them; a desk, chair, cabinet,
-    pillar, round table and waste bin inside, clear of the wall-following lane."""
-    walls = polygon_segments(np.array([[0, 0], [width, 0], [width, height], [0, height]], float))
-    door = np.array([[1.5, height, 2.4, height]])  # a wooden door in the top wall
-    cupboard = polygon_segments(
-        np.array([[width - 0.3, 1.8], [width, 1.8], [width, 3.0], [width - 0.3, 3.0]])
+class Piece(_Section):
+    """One piece of furniture (or a door, a cupboard against a wall): a polygon or a circle."""
+
+    name: str
+    material: Literal[OFFICE_MATERIALS]
+    polygon: list[tuple[float, float]] | None = Field(
+        None, min_length=2, description="vertices, m (two: a flat panel such as a door)"
     )
-    desk = polygon_segments(np.array([[2.0, 1.9], [3.6, 1.9], [3.6, 2.7], [2.0, 2.7]]))
-    cabinet = polygon_segments(np.array([[3.9, 2.2], [4.5, 2.2], [4.5, 3.0], [3.9, 3.0]]))
-    pillar = polygon_segments(np.array([[1.5, 3.0], [1.8, 3.0], [1.8, 3.3], [1.5, 3.3]]))
-    chair = polygon_segments(np.array([[2.4, 1.4], [2.85, 1.4], [2.85, 1.85], [2.4, 1.85]]))
-    table = circle_segments((4.6, 3.7), 0.35, 16)
-    bin_ = circle_segments((1.7, 1.7), 0.2, 12)
-    parts = [
-        (walls, "plaster"),
-        (door, "wood"),
-        (cupboard, "wood"),
-        (desk, "wood"),
-        (cabinet, "metal"),
-        (pillar, "plaster"),
-        (chair, "foam_brick"),
-        (table, "wood"),
-        (bin_, "metal"),
+    circle: tuple[float, float, float] | None = Field(None, description="x, y, radius, m")
+
+    @model_validator(mode="after")
+    def _one_shape(self) -> "Piece":
+        if (self.polygon is None) == (self.circle is None):
+            raise ValueError(f"piece {self.name!r}: give either polygon or circle")
+        if self.circle is not None and self.circle[2] <= 0:
+            raise ValueError(f"piece {self.name!r}: circle radius must be positive")
+        return self
+
+    def points(self) -> np.ndarray:
+        if self.circle is not None:
+            x, y, radius = self.circle
+            ang = np.linspace(0.0, 2 * np.pi, CIRCLE_SIDES, endpoint=False)
+            return np.stack([x + radius * np.cos(ang), y + radius * np.sin(ang)], axis=1)
+        return np.asarray(self.polygon, float)
+
+    def segments(self) -> np.ndarray:
+        return polygon_segments(self.points(), closed=len(self.polygon or ()) != 2)
+
+
+class Office(_Section):
+    """A rectangular office, ``room`` = width x height m with its corner at the origin, walls of
+    ``walls``, and its furniture."""
+
+    room: tuple[float, float]
+    walls: Literal[OFFICE_MATERIALS] = "plaster"
+    pieces: list[Piece] = []
+
+    @model_validator(mode="after")
+    def _inside(self) -> "Office":
+        width, height = self.room
+        if width <= 0 or height <= 0:
+            raise ValueError(f"room must be positive, got {list(self.room)}")
+        for k, piece in enumerate(self.pieces):
+            pts = piece.points()
+            if np.any(pts < -1e-9) or np.any(pts > np.array(self.room) + 1e-9):
+                raise ValueError(f"pieces.{k} ({piece.name!r}) reaches outside the room")
+        return self
+
+    def world(self) -> World:
+        width, height = self.room
+        walls = polygon_segments(np.array([[0, 0], [width, 0], [width, height], [0, height]]))
+        parts = [(walls, self.walls)] + [(p.segments(), p.material) for p in self.pieces]
+        segs = np.concatenate([seg for seg, _ in parts])
+        mats = np.concatenate([np.full(len(seg), material_id(m)) for seg, m in parts])
+        return World("office", segs, mats)
+
+
+def load_office(path: Path) -> Office:
+    """The office in a YAML file; ``ConfigError`` naming the bad key or piece."""
+    return build(Office, load_yaml(path), source=str(path))
+
+
+def lane_intrusions(office: Office, path: np.ndarray, half_width: float) -> list[str]:
+    """Pieces nearer than ``half_width`` to the wall follower's ``(P, 2)`` path."""
+    return [
+        f"{p.name} ({point_segment_distance(path, p.segments()).min():.2f} m)"
+        for p in office.pieces
+        if point_segment_distance(path, p.segments()).min() < half_width
     ]
-    segs = np.concatenate([p for p, _ in parts])
-    mats = np.concatenate([np.full(len(p), material_id(m)) for p, m in parts])
-    return World("office", segs, mats)
 
 
-def wall_following(
-    width: float,
-    height: float,
-    clearance: float,
-    speed: float,
-    duration: float,
-    rng: np.random.Generator,
-    heading_swing: float,
-    rate_hz: float = 100.0,
-) -> PoseStream:
-    """Laps of a rounded rectangle ``clearance`` inside the walls, clockwise (wall on the left).
-
-    A wall follower's controller weaves a little around its set distance, and its heading swings
-    ``heading_swing`` rad either side of the path (a reactive controller turns in most steps).
-    """
+def lane(width: float, height: float, clearance: float) -> np.ndarray:
+    """``(P, 2)`` points, 1 cm apart, of a rounded rectangle ``clearance`` inside the walls,
+    clockwise (wall on the left) from the top-left: the wall follower's set path."""
     corner = 0.5
     x0, y0, x1, y1 = clearance, clearance, width - clearance, height - clearance
     # Clockwise: along the top to the right, down the right side, back along the bottom, up the left.
@@ -117,7 +154,24 @@ def wall_following(
         start = np.arctan2(b[1] - c[1], b[0] - c[0])
         arc = start - np.linspace(0.0, np.pi / 2, 80, endpoint=False)  # clockwise quarter turn
         pts.append(np.stack([c[0] + corner * np.cos(arc), c[1] + corner * np.sin(arc)], axis=1))
-    loop = np.concatenate(pts)
+    return np.concatenate(pts)
+
+
+def wall_following(
+    loop: np.ndarray,
+    speed: float,
+    duration: float,
+    heading_swing: float,
+    weave: float,
+    weave_period: float,
+    rate_hz: float = 100.0,
+) -> PoseStream:
+    """Laps of the closed path ``loop`` (``lane``) at ``speed``.
+
+    A wall follower's controller weaves around its set distance (``weave`` m either side, every
+    ``weave_period`` s), and its heading swings ``heading_swing`` rad either side of the path (a
+    reactive controller turns in most steps).
+    """
     s = np.concatenate(
         [[0.0], np.cumsum(np.linalg.norm(np.diff(loop, axis=0, append=loop[:1]), axis=1))]
     )
@@ -126,8 +180,8 @@ def wall_following(
     closed = np.concatenate([loop, loop[:1]])
     xy = np.stack([np.interp(along, s, closed[:, 0]), np.interp(along, s, closed[:, 1])], axis=1)
     heading = np.unwrap(np.arctan2(*np.gradient(xy, axis=0)[:, ::-1].T))
-    weave = 0.05 * np.sin(2 * np.pi * t / rng.uniform(4.0, 6.0))  # metres, to the left of the path
-    xy += weave[:, None] * np.stack([-np.sin(heading), np.cos(heading)], axis=1)
+    offset = weave * np.sin(2 * np.pi * t / weave_period)  # metres, to the left of the path
+    xy += offset[:, None] * np.stack([-np.sin(heading), np.cos(heading)], axis=1)
     heading = heading + heading_swing * np.cos(2 * np.pi * t / 5.0)
     return PoseStream(t, np.concatenate([xy, heading[:, None]], axis=1))
 
@@ -188,16 +242,22 @@ def followed_wall(
     }
 
 
-def simulate(args: argparse.Namespace) -> np.ndarray:
-    rng = np.random.default_rng(args.seed)
-    width, height = args.room
-    world = office(width, height)
+def simulate(office: Office, args: argparse.Namespace) -> np.ndarray:
+    """(T, 12) simulated readings of the bench's wall follower in ``office`` (``parser``'s options)."""
+    width, height = office.room
+    loop = lane(width, height, args.wall_distance)
+    half_width = args.weave + args.ring_radius + LANE_MARGIN
+    if blocked := lane_intrusions(office, loop, half_width):
+        raise ValueError(
+            f"furniture within {half_width:.2f} m of the wall follower's path: {', '.join(blocked)}"
+        )
     truth = wall_following(
-        width, height, args.wall_distance, args.speed, args.duration, rng, args.heading_swing
+        loop, args.speed, args.duration, args.heading_swing, args.weave, args.weave_period
     )
     ring = RingConfig(radius=args.ring_radius, min_range=args.min_range, fov_deg=args.fov)
     cfg = UltrasonicConfig(ring=ring, cycle_hz=args.cycle_hz)
-    stream = simulate_ultrasonic(world, truth, cfg, 0.0, args.duration, rng)
+    rng = np.random.default_rng(args.seed)
+    stream = simulate_ultrasonic(office.world(), truth, cfg, 0.0, args.duration, rng)
     return np.stack([f.ranges for f in assemble_frames(stream, cfg.ring.n_sensors)])
 
 
@@ -205,17 +265,17 @@ def fmt(values, digits: int = 2, pct: bool = False) -> str:
     return " ".join(f"{100 * v:5.1f}" if pct else f"{v:5.{digits}f}" for v in np.atleast_1d(values))
 
 
-def main() -> None:
+def parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("csv", type=Path)
+    parser.add_argument(
+        "--office", type=Path, default=OFFICE_FILE, help="office YAML (default: %(default)s)"
+    )
     parser.add_argument("--duration", type=float, default=600.0, help="simulated seconds")
     parser.add_argument(
         "--cycle-hz", type=float, default=9.0, help="ring rate of the real data (about 9 Hz)"
-    )
-    parser.add_argument(
-        "--room", type=float, nargs=2, default=(6.5, 5.5), metavar=("W", "H"), help="office size, m"
     )
     parser.add_argument(
         "--wall-distance", type=float, default=0.9, help="robot centre to the followed wall, m"
@@ -232,6 +292,14 @@ def main() -> None:
         default=0.25,
         help="rad either side of the path; the UCI rows label 60 %% of the real steps as turns",
     )
+    parser.add_argument(
+        "--weave",
+        type=float,
+        help="m either side of the set wall distance (default: the real ring's, followed_wall)",
+    )
+    parser.add_argument(
+        "--weave-period", type=float, help="s (default: the real ring's, followed_wall)"
+    )
     parser.add_argument("--ring-radius", type=float, default=0.27, help="SCITOS G5 sonar ring, m")
     parser.add_argument(
         "--min-range", type=float, default=0.2, help="the real sonars read down to ~0.3 m"
@@ -239,10 +307,27 @@ def main() -> None:
     parser.add_argument(
         "--fov", type=float, default=RingConfig().fov_deg, help="cone angle, deg (ours: DYP-A21)"
     )
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args()
+    parser.add_argument("--seed", type=int, default=0, help="the sensor noise's random stream")
+    return parser
 
-    ring, sim_ring = load_uci(args.csv), simulate(args)
+
+def weave_from(ring: np.ndarray, args: argparse.Namespace) -> None:
+    """Unset ``--weave`` / ``--weave-period``: the real ring's, read off its followed-wall sensor."""
+    trace = followed_wall(ring, args.cycle_hz, args.ring_radius)
+    if args.weave is None:
+        args.weave = trace["weave_amplitude"]
+    if args.weave_period is None:
+        args.weave_period = trace["weave_period_s"]
+
+
+def main() -> None:
+    args = parser().parse_args()
+    try:
+        office, ring = load_office(args.office), load_uci(args.csv)
+        weave_from(ring, args)
+        sim_ring = simulate(office, args)
+    except (ConfigError, ValueError) as err:
+        sys.exit(str(err))
     real, sim = statistics(ring), statistics(sim_ring)
     print("| wall follower, from the followed-wall sensor | real | simulated |")
     print("|---|---|---|")
@@ -256,7 +341,8 @@ def main() -> None:
         print(f"| {label} | {trace[0][key]:.2f} | {trace[1][key]:.2f} |")
     print()
     print(
-        f"| statistic | real (UCI, {args.csv.name}) | simulated (office {args.room[0]:g} x {args.room[1]:g} m) |"
+        f"| statistic | real (UCI, {args.csv.name}) | simulated ({args.office.name}, "
+        f"{office.room[0]:g} x {office.room[1]:g} m) |"
     )
     print("|---|---|---|")
     print(

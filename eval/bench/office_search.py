@@ -1,0 +1,342 @@
+"""Search for a furnished office whose simulated ring reads like the real one (UCI wall following).
+
+    .venv/bin/python -m eval.bench.office_search ../shared/data/ultrasonic/uci-wall-following-24.csv \\
+        --out configs/uci_office.yaml --trials 200 --seed 0
+
+A random search over offices, then a local refinement (hill climbing) of the best one. Each
+candidate runs the bench (``sim_calibration``: its wall follower, sensors, defaults and noise seed)
+and is scored by the worst relative error, against the real ring, of the 12 statistics the target
+names: the no-echo rate, the flicker rate and each of the 10 range-histogram bins (``score``).
+
+Constrained by what the real ring measures (computed from the CSV at run time):
+
+- the room's width: the real robot's 90 deg sensor (across the room, away from the followed wall)
+  holds a steady far reading on one leg (``across``: the modal 0.1 m bin of its echoes beyond
+  2.5 m); that plus the ring radius and the centre-to-wall distance, +-``ACROSS_TOLERANCE``;
+- the room's length: the lap. The bench drives its set path at ``--speed``, so a real lap of
+  ``followed_wall``'s lap_s gives the path's length, +-``LAP_TOLERANCE``, and the length follows;
+- the lane: the wall follower's path plus its weave (the real one's, measured), the ring radius
+  and ``sim_calibration.LANE_MARGIN`` stays free of furniture.
+
+Fitted (a plausible office; none of the sensor model is touched): the room's width and length
+within those bands, and 3-8 pieces of furniture, each a box (0.3-1.6 m a side, any rotation), a
+round piece (0.3-1.6 m across) or a unit against a wall (0.3-1.6 m long, as deep as the lane
+allows), of plaster, foam brick, wood or metal, not overlapping, clear of the lane.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import yaml
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from egst_graph.sim.world import point_segment_distance, points_in_polygon
+from eval.bench.sim_calibration import (
+    BINS,
+    LANE_MARGIN,
+    OFFICE_MATERIALS,
+    Office,
+    Piece,
+    followed_wall,
+    lane,
+    load_uci,
+    simulate,
+    statistics,
+    weave_from,
+)
+from eval.bench.sim_calibration import (
+    parser as bench_parser,
+)
+
+ACROSS_SENSOR = 3  # faces 90 deg: across the room, away from the followed wall
+ACROSS_FROM = 2.5  # m: its echoes beyond this are the far side of the room
+ACROSS_TOLERANCE = 0.3  # m either side of the measured width
+LAP_TOLERANCE = 0.1  # relative, on the path length
+CORNER = 0.5  # m: sim_calibration.lane's corner radius
+SIZE = (0.3, 1.6)  # m: a piece's extent
+N_PIECES = (3, 8)
+GAP = 0.05  # m between two pieces
+STATS = ["no echo", "flicker"] + [f"{a:.1f}-{b:.1f} m" for a, b in zip(BINS[:-1], BINS[1:])]
+
+
+def vector(st: dict) -> np.ndarray:
+    """The 12 scored statistics of ``sim_calibration.statistics``: no echo, flicker, 10 bins."""
+    return np.concatenate([[st["no_echo"], st["flicker"]], st["histogram"]])
+
+
+def score(sim: np.ndarray, real: np.ndarray) -> float:
+    """Worst relative error of ``sim`` against ``real`` (``vector``s): 0 when they are equal."""
+    return float(np.max(np.abs(sim - real) / real))
+
+
+@dataclass(frozen=True)
+class Bounds:
+    width: tuple[float, float]
+    path_length: tuple[float, float]
+    clearance: float  # robot centre to the walls
+    half_width: float  # of the lane kept free: weave + ring radius + margin
+
+    def length(self, width: float, path_length: float) -> float:
+        """Room length whose lane (``sim_calibration.lane``) is ``path_length`` long."""
+        c = self.clearance
+        return path_length / 2 - width + 4 * c + 4 * CORNER - np.pi * CORNER
+
+
+def bounds(ring: np.ndarray, args: argparse.Namespace) -> Bounds:
+    """The room's measured bands (module docstring); ``args``: the bench's, weave set."""
+    trace = followed_wall(ring, args.cycle_hz, args.ring_radius)
+    far = ring[:, ACROSS_SENSOR]
+    far = far[np.isfinite(far) & (far > ACROSS_FROM)]
+    counts, edges = np.histogram(far, np.arange(ACROSS_FROM, 5.0 + 1e-9, 0.1))
+    across = edges[np.argmax(counts)] + 0.05 + args.ring_radius + trace["wall_distance"]
+    path = args.speed * trace["lap_s"]
+    return Bounds(
+        width=(across - ACROSS_TOLERANCE, across + ACROSS_TOLERANCE),
+        path_length=((1 - LAP_TOLERANCE) * path, (1 + LAP_TOLERANCE) * path),
+        clearance=args.wall_distance,
+        half_width=args.weave + args.ring_radius + LANE_MARGIN,
+    )
+
+
+# --- candidates: a room and its pieces in the search's own terms --------------------------------
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One piece: ``box`` (x, y, a, b, angle), ``round`` (x, y, radius) or ``wall``
+    (side 0-3: bottom, right, top, left; offset along it, length, depth)."""
+
+    kind: str
+    material: str
+    p: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Candidate:
+    width: float
+    path_length: float
+    specs: tuple[Spec, ...]
+
+
+def piece(spec: Spec, name: str, width: float, height: float) -> Piece:
+    if spec.kind == "round":
+        return Piece(name=name, material=spec.material, circle=spec.p)
+    if spec.kind == "box":
+        x, y, a, b, angle = spec.p
+        corners = np.array([[-a, -b], [a, -b], [a, b], [-a, b]]) / 2
+        rot = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+        pts = corners @ rot.T + (x, y)
+    else:
+        side, offset, length, depth = spec.p
+        u, v = offset, offset + length
+        pts = [
+            np.array([[u, 0], [v, 0], [v, depth], [u, depth]]),
+            np.array([[width - depth, u], [width, u], [width, v], [width - depth, v]]),
+            np.array([[u, height - depth], [v, height - depth], [v, height], [u, height]]),
+            np.array([[0, u], [depth, u], [depth, v], [0, v]]),
+        ][int(side)]
+    return Piece(name=name, material=spec.material, polygon=[tuple(q) for q in np.round(pts, 3)])
+
+
+def office(c: Candidate, bounds: Bounds) -> Office | None:
+    """The candidate's office, or None where it is not one (outside the room, in the lane,
+    overlapping)."""
+    height = bounds.length(c.width, c.path_length)
+    pieces = [piece(s, f"{s.kind}-{k + 1}", c.width, height) for k, s in enumerate(c.specs)]
+    pts = [p.points() for p in pieces]
+    if any(np.any(q < 0) or np.any(q > (c.width + 1e-9, height + 1e-9)) for q in pts):
+        return None
+    path = lane(c.width, height, bounds.clearance)
+    segs = [p.segments() for p in pieces]
+    if any(point_segment_distance(path, s).min() < bounds.half_width for s in segs):
+        return None
+    for i in range(len(pieces)):
+        for j in range(i):
+            if (
+                point_segment_distance(pts[i], segs[j]).min() < GAP
+                or points_in_polygon(pts[i][:1], pts[j])[0]
+                or points_in_polygon(pts[j][:1], pts[i])[0]
+            ):
+                return None
+    return Office(room=(round(c.width, 3), round(height, 3)), pieces=pieces)
+
+
+def random_spec(rng: np.random.Generator, width: float, height: float, bounds: Bounds) -> Spec:
+    material = str(rng.choice(OFFICE_MATERIALS))
+    kind = str(rng.choice(["box", "round", "wall"]))
+    inner = bounds.clearance + bounds.half_width  # the lane's inner edge, from the walls
+    x, y = rng.uniform(inner, width - inner), rng.uniform(inner, height - inner)
+    if kind == "box":
+        a, b = rng.uniform(*SIZE, 2)
+        return Spec(kind, material, (x, y, a, b, rng.uniform(0, np.pi / 2)))
+    if kind == "round":
+        return Spec(kind, material, (x, y, rng.uniform(*SIZE) / 2))
+    side = int(rng.integers(4))
+    along = width if side in (0, 2) else height
+    length = rng.uniform(*SIZE)
+    depth = rng.uniform(0.1, bounds.clearance - bounds.half_width)
+    return Spec(kind, material, (side, rng.uniform(0, along - length), length, depth))
+
+
+def random_candidate(rng: np.random.Generator, bounds: Bounds) -> tuple[Candidate, Office]:
+    while True:
+        c = Candidate(
+            float(rng.uniform(*bounds.width)), float(rng.uniform(*bounds.path_length)), ()
+        )
+        height = bounds.length(c.width, c.path_length)
+        n = int(rng.integers(N_PIECES[0], N_PIECES[1] + 1))
+        for _ in range(200):  # place one at a time, each where it fits
+            if len(c.specs) == n:
+                return c, office(c, bounds)
+            grown = replace(c, specs=c.specs + (random_spec(rng, c.width, height, bounds),))
+            if office(grown, bounds) is not None:
+                c = grown
+
+
+def mutate(rng: np.random.Generator, c: Candidate, bounds: Bounds) -> tuple[Candidate, Office]:
+    """A small change (room, one piece's place, size, angle or material; a piece added,
+    removed or replaced) that is still an office."""
+    while True:
+        move = rng.integers(6)
+        specs = list(c.specs)
+        k = int(rng.integers(len(specs)))
+        new = c
+        if move == 0:
+            new = replace(
+                c,
+                width=float(np.clip(c.width + rng.normal(0, 0.05), *bounds.width)),
+                path_length=float(np.clip(c.path_length + rng.normal(0, 0.2), *bounds.path_length)),
+            )
+        elif move in (1, 2):  # move or resize
+            p = np.array(specs[k].p)
+            scale = {
+                "box": [0.1, 0.1, 0.1, 0.1, 0.2],
+                "round": [0.1, 0.1, 0.05],
+                "wall": [0, 0.1, 0.1, 0.03],
+            }
+            p = p + rng.normal(0, 1, len(p)) * scale[specs[k].kind]
+            specs[k] = replace(specs[k], p=tuple(float(v) for v in p))
+        elif move == 3:
+            specs[k] = replace(specs[k], material=str(rng.choice(OFFICE_MATERIALS)))
+        elif move == 4 and len(specs) > N_PIECES[0]:
+            del specs[k]
+        else:
+            height = bounds.length(c.width, c.path_length)
+            spec = random_spec(rng, c.width, height, bounds)
+            if len(specs) < N_PIECES[1] and rng.random() < 0.5:
+                specs.append(spec)
+            else:
+                specs[k] = spec
+        new = replace(new, specs=tuple(specs))
+        if N_PIECES[0] <= len(new.specs) <= N_PIECES[1] and (o := office(new, bounds)) is not None:
+            return new, o
+
+
+def evaluate(o: Office, args: argparse.Namespace) -> np.ndarray:
+    return vector(statistics(simulate(o, args)))
+
+
+def dump(o: Office, path: Path, header: str) -> None:
+    data = {
+        "room": list(o.room),
+        "walls": o.walls,
+        "pieces": [
+            {"name": p.name, "material": p.material}
+            | ({"circle": [round(v, 3) for v in p.circle]} if p.circle else {})
+            | ({"polygon": [[round(x, 3), round(y, 3)] for x, y in p.polygon]} if p.polygon else {})
+            for p in o.pieces
+        ],
+    }
+    body = yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100)
+    path.write_text(
+        "".join(f"# {line}\n".replace("# \n", "#\n") for line in header.splitlines()) + body
+    )
+
+
+def table(real: np.ndarray, sims: dict[str, np.ndarray]) -> Table:
+    t = Table(title="scored statistics, % (relative error)")
+    t.add_column("statistic")
+    t.add_column("real", justify="right")
+    for name in sims:
+        t.add_column(name, justify="right")
+    for i, label in enumerate(STATS):
+        t.add_row(
+            label,
+            f"{100 * real[i]:.1f}",
+            *(
+                f"{100 * s[i]:.1f} ({100 * (s[i] - real[i]) / real[i]:+.0f} %)"
+                for s in sims.values()
+            ),
+        )
+    t.add_row("score (worst)", "", *(f"{100 * score(s, real):.0f} %" for s in sims.values()))
+    return t
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("csv", type=Path)
+    ap.add_argument("--out", type=Path, required=True, help="YAML file for the best office")
+    ap.add_argument("--trials", type=int, default=200, help="random offices")
+    ap.add_argument("--refine", type=int, help="local refinement steps (default: trials / 2)")
+    ap.add_argument("--seed", type=int, default=0, help="the search's random stream")
+    ap.add_argument(
+        "--duration", type=float, default=300.0, help="simulated s per candidate (3 real laps)"
+    )
+    opts = ap.parse_args()
+    args = bench_parser().parse_args([str(opts.csv), "--duration", str(opts.duration)])
+    ring = load_uci(opts.csv)
+    weave_from(ring, args)
+    real = vector(statistics(ring))
+    b = bounds(ring, args)
+    rng = np.random.default_rng(opts.seed)
+    refine = opts.trials // 2 if opts.refine is None else opts.refine
+    console = Console()
+    console.print(
+        f"room width {b.width[0]:.2f}-{b.width[1]:.2f} m, lane {b.path_length[0]:.1f}-"
+        f"{b.path_length[1]:.1f} m long, lane half-width {b.half_width:.2f} m"
+    )
+    best, best_office, best_score = None, None, np.inf
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=console) as progress:
+        task = progress.add_task("random", total=opts.trials + refine)
+        for step in range(opts.trials + refine):
+            if step < opts.trials or best is None:
+                c, o = random_candidate(rng, b)
+            else:
+                c, o = mutate(rng, best, b)
+            s = score(evaluate(o, args), real)
+            if s < best_score:
+                best, best_office, best_score = c, o, s
+            stage = "random" if step < opts.trials else "refine"
+            progress.update(task, advance=1, description=f"{stage}, best {100 * best_score:.0f} %")
+    sim = evaluate(best_office, args)
+    console.print(table(real, {f"best ({opts.duration:g} s)": sim}))
+    worst = STATS[int(np.argmax(np.abs(sim - real) / real))]
+    dump(
+        best_office,
+        opts.out,
+        f"An office for eval.bench.sim_calibration, found by\n"
+        f"  python -m eval.bench.office_search {opts.csv} --out {opts.out} --trials {opts.trials}"
+        f" --refine {refine} --seed {opts.seed} --duration {opts.duration:g}\n"
+        f"Score (worst relative error of no echo, flicker, 10 range bins; bench seed 0):"
+        f" {100 * best_score:.0f} %, at {worst}.\n",
+    )
+    console.print(f"wrote {opts.out}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
