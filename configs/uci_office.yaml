@@ -1,34 +1,17 @@
-# An office for eval.bench.sim_calibration, found by
-#   python -m eval.bench.office_search ../shared/data/ultrasonic/uci-wall-following-24.csv --out configs/uci_office.yaml --trials 360 --refine 240 --seed 0 --duration 300
-# Score (worst relative error of no echo, flicker, 10 range bins; bench seed 0): 53 %, at 0.0-0.5 m.
-room: [4.208, 5.078]
+# The bench's default office: its hand-built one until d6cb3c3 (1146dc4's
+# sim_calibration.office(6.5, 5.5), the same coordinates and materials): plaster walls, a wooden door and cupboard along them; a desk, chair,
+# cabinet, pillar, round table and waste bin inside, clear of the wall-following lane.
+# It has more of the 12 scored statistics within 20 % of the real ring's (5: no echo, flicker,
+# 0.5-1, 1.5-2, 2.5-3 m) than any office eval.bench.office_search found within its rules (see
+# configs/uci_office_open.yaml); the same as configs/uci_office_old.yaml.
+room: [6.5, 5.5]
 walls: plaster
 pieces:
-- name: wall-1
-  material: metal
-  polygon:
-  - [1.099, 0.0]
-  - [1.812, 0.0]
-  - [1.812, 0.162]
-  - [1.099, 0.162]
-- name: wall-2
-  material: metal
-  polygon:
-  - [0.0, 3.591]
-  - [0.295, 3.591]
-  - [0.295, 4.824]
-  - [0.0, 4.824]
-- name: box-3
-  material: foam_brick
-  polygon:
-  - [1.921, 2.143]
-  - [2.595, 2.575]
-  - [2.285, 3.058]
-  - [1.611, 2.626]
-- name: wall-4
-  material: metal
-  polygon:
-  - [2.485, 0.0]
-  - [3.616, 0.0]
-  - [3.616, 0.248]
-  - [2.485, 0.248]
+- {name: door, material: wood, polygon: [[1.5, 5.5], [2.4, 5.5]]}
+- {name: cupboard, material: wood, polygon: [[6.2, 1.8], [6.5, 1.8], [6.5, 3.0], [6.2, 3.0]]}
+- {name: desk, material: wood, polygon: [[2.0, 1.9], [3.6, 1.9], [3.6, 2.7], [2.0, 2.7]]}
+- {name: cabinet, material: metal, polygon: [[3.9, 2.2], [4.5, 2.2], [4.5, 3.0], [3.9, 3.0]]}
+- {name: pillar, material: plaster, polygon: [[1.5, 3.0], [1.8, 3.0], [1.8, 3.3], [1.5, 3.3]]}
+- {name: chair, material: foam_brick, polygon: [[2.4, 1.4], [2.85, 1.4], [2.85, 1.85], [2.4, 1.85]]}
+- {name: table, material: wood, circle: [4.6, 3.7, 0.35]}
+- {name: bin, material: metal, circle: [1.7, 1.7, 0.2], sides: 12}

@@ -9,7 +9,10 @@ import pytest
 
 from egst_graph.config import ConfigError
 from eval.bench.office_search import (
+    DOORWAY,
+    MAX_GAP,
     N_PIECES,
+    SHAPES,
     SIZE,
     Bounds,
     Candidate,
@@ -17,7 +20,12 @@ from eval.bench.office_search import (
     dump,
     mutate,
     random_candidate,
+    rank,
     score,
+    shape,
+    uncovered,
+    vector,
+    within,
 )
 from eval.bench.office_search import office as search_office
 from eval.bench.sim_calibration import (
@@ -25,7 +33,9 @@ from eval.bench.sim_calibration import (
     FOLLOWED_SENSOR,
     LANE_MARGIN,
     OFFICE_FILE,
+    OLD_WEAVE,
     Office,
+    Opening,
     Piece,
     followed_wall,
     lane,
@@ -111,14 +121,18 @@ def _bench_args(**kw):
     return bench_parser().parse_args(argv)
 
 
+OLD_OFFICE_FILE = OFFICE_FILE.with_name("uci_office_old.yaml")
+
+
 def test_the_shipped_office_loads_into_a_world_with_its_furniture_clear_of_the_lane():
     office = load_office(OFFICE_FILE)
     world = office.world()
     width, height = office.room
     assert np.allclose(world.bounds, [0, 0, width, height])
-    assert len(world.segments) == 4 + sum(len(p.segments()) for p in office.pieces)
-    assert N_PIECES[0] <= len(office.pieces) <= N_PIECES[1]
-    args = _bench_args()
+    walls = office.wall_segments()
+    assert len(world.segments) == len(walls) + sum(len(p.segments()) for p in office.pieces)
+    args = bench_parser().parse_args(["real.csv"])  # the bench's default weave
+    assert args.weave == OLD_WEAVE
     half_width = args.weave + args.ring_radius + LANE_MARGIN
     assert lane_intrusions(office, lane(width, height, args.wall_distance), half_width) == []
 
@@ -146,6 +160,89 @@ def test_an_office_file_with_a_bad_key_or_piece_is_refused_naming_it(tmp_path):
         load_office(path)
 
 
+def test_the_old_hand_built_office_is_1146dc4s_office_6_5_by_5_5():
+    office = load_office(OLD_OFFICE_FILE)
+    assert office.room == (6.5, 5.5) and office.walls == "plaster" and office.openings == []
+    by_name = {p.name: p for p in office.pieces}
+    assert [p.material for p in office.pieces] == [
+        "wood", "wood", "wood", "metal", "plaster", "foam_brick", "wood", "metal"
+    ]  # fmt: skip
+    assert np.allclose(by_name["door"].segments(), [[1.5, 5.5, 2.4, 5.5]])  # one flat panel
+    assert len(by_name["bin"].segments()) == 12 and len(by_name["table"].segments()) == 16
+    assert np.allclose(np.linalg.norm(by_name["bin"].points() - (1.7, 1.7), axis=1), 0.2)
+
+
+def test_the_old_office_with_the_benchs_default_weave_reproduces_the_old_table():
+    # The bench before d6cb3c3 (1146dc4, office(6.5, 5.5), weave 0.05 m every 4-6 s), seed 0:
+    # no echo 14.2 %, flicker 2.9 %, bins 8.2 32.1 13.0 15.4 10.4 6.8 5.6 3.7 3.0 1.7 %.
+    args = bench_parser().parse_args(["real.csv"])
+    sim = vector(statistics(simulate(load_office(OLD_OFFICE_FILE), args)))
+    old = [14.2, 2.9, 8.2, 32.1, 13.0, 15.4, 10.4, 6.8, 5.6, 3.7, 3.0, 1.7]
+    assert 100 * sim == pytest.approx(old, abs=0.06)
+
+
+def test_an_opening_leaves_a_gap_in_its_wall_where_the_file_says(tmp_path):
+    path = tmp_path / "office.yaml"
+    path.write_text(
+        "room: [4, 5]\n"
+        "openings:\n"
+        "  - {side: top, span: [1.5, 3.0]}\n"
+        "  - {side: left, span: [0, 5]}\n"  # the whole side open
+        "  - {side: right, span: [1, 2]}\n"
+        "  - {side: right, span: [3, 4]}\n"
+    )
+    office = load_office(path)
+    assert office.openings[0] == Opening(side="top", span=(1.5, 3.0))
+    walls = {tuple(w) for w in office.wall_segments()}
+    assert walls == {
+        (0, 0, 4, 0),  # bottom
+        (4, 0, 4, 1), (4, 2, 4, 3), (4, 4, 4, 5),  # right, around its two openings
+        (0, 5, 1.5, 5), (3, 5, 4, 5),  # top, around the doorway
+    }  # fmt: skip
+    # a ray through the doorway's middle meets no wall; one beside it does
+    world = office.world()
+    assert len(world.segments) == len(walls)
+    top = office.wall_segments()[office.wall_segments()[:, 1] == 5]
+    assert not np.any((top[:, 0] < 2.25) & (top[:, 2] > 2.25))
+    assert np.any((top[:, 0] < 1.0) & (top[:, 2] > 1.0))
+    for bad, match in (
+        ("[{side: top, span: [3, 4.5]}]", r"top span \[3\.0, 4\.5\] is not within 0-4 m"),
+        ("[{side: left, span: [1, 3]}, {side: left, span: [2, 4]}]", "left spans overlap"),
+        ("[{side: front, span: [1, 2]}]", r"openings\.0\.side: Input should be 'bottom'"),
+    ):
+        path.write_text(f"room: [4, 5]\nopenings: {bad}\n")
+        with pytest.raises(ConfigError, match=match):
+            load_office(path)
+
+
+def test_the_bench_can_weave_as_the_real_ring_or_as_told():
+    args = bench_parser().parse_args(["real.csv"])
+    assert (args.weave, args.weave_period, args.real_weave) == (OLD_WEAVE, [4.0, 6.0], False)
+    weave_from(np.zeros((0, 12)), args)  # not --real-weave: the ring is not read
+    assert (args.weave, args.weave_period) == (OLD_WEAVE, [4.0, 6.0])
+    rate = 10.0
+    t = np.arange(0.0, 240.0, 1.0 / rate)  # whole weave periods
+    ring = _ring(0.6 + 0.2 * np.sin(2 * np.pi * t / 20.0))
+    args = bench_parser().parse_args(["real.csv", "--real-weave", "--cycle-hz", str(rate)])
+    weave_from(ring, args)
+    assert args.weave == pytest.approx(0.2, abs=2e-3) and args.weave_period == pytest.approx(
+        [20.0], abs=0.15
+    )
+    with pytest.raises(ValueError, match="--weave-period: one or two positive s"):
+        weave_from(ring, bench_parser().parse_args(["real.csv", "--weave-period", "1", "2", "3"]))
+
+
+def test_a_drawn_weave_period_comes_from_the_seeds_stream():
+    office = Office(room=(4.4, 4.6))
+    drawn = _bench_args(weave=0.05, duration=20)
+    drawn.weave_period = [4.0, 6.0]
+    a, b = simulate(office, drawn), simulate(office, drawn)
+    assert np.array_equal(a, b, equal_nan=True)
+    fixed = _bench_args(weave=0.05, duration=20)
+    fixed.weave_period = [float(np.random.default_rng(0).uniform(4.0, 6.0))]
+    assert not np.array_equal(simulate(office, fixed), a, equal_nan=True)  # noise stream moved on
+
+
 def test_the_bench_refuses_furniture_in_the_wall_followers_lane():
     chair = Piece(name="chair", material="wood", circle=(2.0, 1.2, 0.2))  # path at y = 0.9
     office = Office(room=(4.4, 4.6), pieces=[chair])
@@ -158,6 +255,17 @@ def test_the_bench_refuses_furniture_in_the_wall_followers_lane():
 
 
 # --- the search ---------------------------------------------------------------------------------------
+
+
+def test_the_search_ranks_no_echo_and_flicker_first_then_bins_within_20_percent_then_worst():
+    real = np.array([0.15, 0.03, 0.05, 0.32, 0.2, 0.18, 0.09, 0.08, 0.04, 0.02, 0.02, 0.01])
+    assert rank(real, real) == (0, -10, 0.0) and within(real, real) == 12
+    all_bins_off = real * np.r_[1.0, 1.0, np.full(10, 1.3)]
+    flicker_off = real * np.r_[1.0, 1.25, np.ones(10)]
+    one_bin_far_off = real * np.r_[1.0, 1.0, 3.0, np.ones(9)]
+    assert rank(one_bin_far_off, real) < rank(all_bins_off, real) < rank(flicker_off, real)
+    assert rank(all_bins_off, real) == (0, 0, pytest.approx(0.3))
+    assert within(flicker_off, real) == 11 and within(all_bins_off, real) == 2
 
 
 def test_the_search_score_is_zero_for_identical_statistics_and_grows_with_a_mismatch():
@@ -185,13 +293,18 @@ def test_bounds_length_gives_the_lane_the_lap_asks_for():
 
 def test_random_offices_are_plausible_and_clear_of_the_lane():
     b, rng = _bounds(), np.random.default_rng(3)
-    for _ in range(5):
-        c, office = random_candidate(rng, b)
+    for k in range(6):
+        c, office = random_candidate(rng, b, (SHAPES[k % 3],))
+        assert shape(c) == SHAPES[k % 3]
+        for side, u, v in uncovered(c, office.room[1]):  # the follower crosses these straight
+            assert v - u <= MAX_GAP and u >= b.clearance + 0.5
         width, height = office.room
-        assert (
-            b.width[0] <= width <= b.width[1] and N_PIECES[0] <= len(office.pieces) <= N_PIECES[1]
-        )
+        assert b.width[0] <= width <= b.width[1] and N_PIECES[0] <= len(c.specs) <= N_PIECES[1]
         assert lane_intrusions(office, lane(width, height, b.clearance), b.half_width) == []
+        assert len(office.openings) == len(c.openings)
+        assert len(office.pieces) == len(c.specs) + len(c.row)
+        for p in office.pieces[len(c.specs) :]:  # an open side's row stands against that side
+            assert np.isclose(p.points(), 0).any() or np.isclose(p.points(), office.room).any()
         for p in office.pieces:
             extent = np.ptp(p.points(), axis=0).max()
             assert SIZE[0] - 1e-6 <= extent <= np.hypot(SIZE[1], SIZE[1]) + 1e-6
@@ -205,9 +318,29 @@ def test_the_search_refuses_overlapping_pieces_and_writes_a_file_the_bench_loads
     bin_ = Spec("round", "metal", (2.2, 2.3, 0.2))  # under the desk
     cupboard = Spec("wall", "wood", (0, 1.0, 1.2, 0.3))  # against the bottom wall
     assert search_office(Candidate(4.4, 10.0, (desk, bin_)), b) is None
+    pole = Spec("round", "wood", (2.2, 2.95, 0.024))  # 5 cm across: below SIZE, refused
+    assert search_office(Candidate(4.4, 10.0, (desk, pole)), b) is None
+    assert search_office(Candidate(4.4, 10.0, (desk, replace(pole, p=(2.2, 2.95, 0.15)))), b)
     assert search_office(Candidate(4.4, 10.0, (desk, replace(bin_, p=(1.2, 2.3, 0.2)))), b) is None
     good = search_office(Candidate(4.4, 10.0, (desk, cupboard)), b)
     assert good is not None
+    # a doorway the follower crosses; one too wide, or in a corner's turn, is refused
+    height = good.room[1]
+    door = Candidate(4.4, 11.0, (desk, cupboard), ((1, 1.5, 1.5 + MAX_GAP),))  # 5.13 m long
+    assert search_office(door, b).openings == [Opening(side="right", span=(1.5, 1.5 + MAX_GAP))]
+    assert search_office(replace(door, openings=((1, 1.5, 1.6 + MAX_GAP),)), b) is None
+    assert search_office(replace(door, openings=((1, 0.5, 1.5),)), b) is None
+    assert search_office(replace(door, openings=((1, 1.5, 1.7),)), b) is None  # a slit, no door
+    in_door = Spec("wall", "wood", (1, 2.0, 0.8, 0.3))  # a cupboard standing in the doorway
+    assert search_office(replace(door, specs=(desk, cupboard, in_door)), b) is None
+    # the bottom side open: the cupboard covers 1.0-2.2 m, so 0-1 and 2.2-4.4 m are uncovered
+    bottom_open = Candidate(4.4, 10.0, (desk, cupboard), ((0, 0.0, np.inf),))
+    assert uncovered(bottom_open, height) == [(0, 0.0, 1.0), (0, 2.2, 4.4)]
+    assert search_office(bottom_open, b) is None  # the follower would turn off at the ends
+    row = (Spec("wall", "wood", (0, 0.0, 1.5, 0.3)), Spec("wall", "metal", (0, 2.9, 1.5, 0.3)))
+    o = search_office(replace(bottom_open, specs=(desk,), row=row), b)  # 1.5-2.9 m uncovered
+    assert o is not None and o.openings == [Opening(side="bottom", span=(0.0, 4.4))]
+    assert [tuple(w) for w in o.wall_segments() if w[1] == w[3] == 0] == []
     path = tmp_path / "office.yaml"
     dump(good, path, "a test office\nsecond line")
     assert path.read_text().startswith("# a test office\n# second line\n")
@@ -215,11 +348,29 @@ def test_the_search_refuses_overlapping_pieces_and_writes_a_file_the_bench_loads
 
 
 @pytest.mark.skipif(not UCI_CSV.is_file(), reason=f"{UCI_CSV} (the real ring's data) is absent")
-def test_the_benchs_weave_is_the_real_rings_and_the_shipped_office_leaves_it_room():
-    args = bench_parser().parse_args([str(UCI_CSV)])
+def test_the_benchs_real_weave_is_the_real_rings():
+    args = bench_parser().parse_args([str(UCI_CSV), "--real-weave"])
     weave_from(load_uci(UCI_CSV), args)
     assert args.weave == pytest.approx(WEAVE, abs=0.005)
-    assert args.weave_period == pytest.approx(18.8, abs=0.1)
-    office = load_office(OFFICE_FILE)
-    loop = lane(*office.room, args.wall_distance)
-    assert lane_intrusions(office, loop, args.weave + args.ring_radius + LANE_MARGIN) == []
+    assert args.weave_period == pytest.approx([18.8], abs=0.1)
+
+
+def test_the_shipped_offices_openings_are_doorways_on_the_lanes_straight_legs():
+    office, clearance = load_office(OFFICE_FILE), bench_parser().parse_args(["x"]).wall_distance
+    for opening in office.openings:
+        a, b = opening.span
+        along = office.side_length(opening.side)
+        if (a, b) != (0.0, along):  # a whole open side is the search's open-side shape
+            assert DOORWAY[0] - 1e-3 <= b - a <= DOORWAY[1] + 1e-3
+            assert a >= clearance + 0.5 - 1e-3 and b <= along - clearance - 0.5 + 1e-3
+
+
+def test_the_open_office_has_its_bottom_side_open_and_its_lane_clear():
+    office = load_office(OFFICE_FILE.with_name("uci_office_open.yaml"))
+    width, height = office.room
+    assert office.openings == [Opening(side="bottom", span=(0.0, width))]
+    walls = office.wall_segments()
+    assert not np.any((walls[:, 1] == 0) & (walls[:, 3] == 0)) and len(walls) == 3
+    args = bench_parser().parse_args(["x"])
+    half_width = args.weave + args.ring_radius + LANE_MARGIN
+    assert lane_intrusions(office, lane(width, height, args.wall_distance), half_width) == []

@@ -5,8 +5,10 @@
 
 A random search over offices, then a local refinement (hill climbing) of the best one. Each
 candidate runs the bench (``sim_calibration``: its wall follower, sensors, defaults and noise seed)
-and is scored by the worst relative error, against the real ring, of the 12 statistics the target
-names: the no-echo rate, the flicker rate and each of the 10 range-histogram bins (``score``).
+and is ranked (``rank``) on the 12 statistics the target names, relative to the real ring's: the
+no-echo rate and the flicker rate both within 20 % first (candidates missing either rank below any
+that keep both), then the count of the 10 range-histogram bins within 20 %, then the worst relative
+error of the 12 (``score``).
 
 Constrained by what the real ring measures (computed from the CSV at run time):
 
@@ -15,11 +17,19 @@ Constrained by what the real ring measures (computed from the CSV at run time):
   2.5 m); that plus the ring radius and the centre-to-wall distance, +-``ACROSS_TOLERANCE``;
 - the room's length: the lap. The bench drives its set path at ``--speed``, so a real lap of
   ``followed_wall``'s lap_s gives the path's length, +-``LAP_TOLERANCE``, and the length follows;
-- the lane: the wall follower's path plus its weave (the real one's, measured), the ring radius
+- the lane: the wall follower's path plus its weave (the bench's: 0.05 m by default), the ring radius
   and ``sim_calibration.LANE_MARGIN`` stays free of furniture.
 
+Room shapes (``--shapes``, ``SHAPES``): ``closed`` (four walls); ``doorway`` (one or two openings
+0.8-2 m wide, onto a larger space whose walls are beyond the ring's range, so nothing echoes
+there; a reactive follower holds its line across a doorway, so each lies on a straight leg of its
+lane); ``open-side`` (a whole side open onto an open-plan floor, the lap's fourth side a row of
+units, desks or cabinets, standing along it with gaps of at most ``MAX_GAP``, which the follower
+follows there). Any stretch without wall or unit is at most ``MAX_GAP`` long and off the lane's
+corner turns.
+
 Fitted (a plausible office; none of the sensor model is touched): the room's width and length
-within those bands, and 3-8 pieces of furniture, each a box (0.3-1.6 m a side, any rotation), a
+within those bands, its openings (or open side's row of units), and 3-8 pieces of furniture, each a box (0.3-1.6 m a side, any rotation), a
 round piece (0.3-1.6 m across) or a unit against a wall (0.3-1.6 m long, as deep as the lane
 allows), of plaster, foam brick, wood or metal, not overlapping, clear of the lane.
 """
@@ -40,9 +50,12 @@ from rich.table import Table
 from egst_graph.sim.world import point_segment_distance, points_in_polygon
 from eval.bench.sim_calibration import (
     BINS,
+    CIRCLE_SIDES,
     LANE_MARGIN,
     OFFICE_MATERIALS,
+    SIDES,
     Office,
+    Opening,
     Piece,
     followed_wall,
     lane,
@@ -50,6 +63,7 @@ from eval.bench.sim_calibration import (
     simulate,
     statistics,
     weave_from,
+    weave_label,
 )
 from eval.bench.sim_calibration import (
     parser as bench_parser,
@@ -61,7 +75,10 @@ ACROSS_TOLERANCE = 0.3  # m either side of the measured width
 LAP_TOLERANCE = 0.1  # relative, on the path length
 CORNER = 0.5  # m: sim_calibration.lane's corner radius
 SIZE = (0.3, 1.6)  # m: a piece's extent
-N_PIECES = (3, 8)
+N_PIECES = (3, 8)  # free-standing pieces and units against a wall, besides an open side's row
+SHAPES = ("closed", "doorway", "open-side")
+DOORWAY = (0.8, 2.0)  # m: a single door to a wide double doorway
+MAX_GAP = DOORWAY[1]  # m: the longest stretch without wall a reactive follower crosses straight
 GAP = 0.05  # m between two pieces
 STATS = ["no echo", "flicker"] + [f"{a:.1f}-{b:.1f} m" for a, b in zip(BINS[:-1], BINS[1:])]
 
@@ -74,6 +91,18 @@ def vector(st: dict) -> np.ndarray:
 def score(sim: np.ndarray, real: np.ndarray) -> float:
     """Worst relative error of ``sim`` against ``real`` (``vector``s): 0 when they are equal."""
     return float(np.max(np.abs(sim - real) / real))
+
+
+def rank(sim: np.ndarray, real: np.ndarray, within: float = 0.2) -> tuple[int, int, float]:
+    """Sort key, lower is better: no echo and flicker both within ``within`` (relative) first,
+    then more range bins within it, then the worst relative error (``score``)."""
+    ok = np.abs(sim - real) / real <= within
+    return (int(not ok[:2].all()), -int(ok[2:].sum()), score(sim, real))
+
+
+def within(sim: np.ndarray, real: np.ndarray, limit: float = 0.2) -> int:
+    """How many of the 12 statistics are within ``limit`` relative of the real ones."""
+    return int(np.count_nonzero(np.abs(sim - real) / real <= limit))
 
 
 @dataclass(frozen=True)
@@ -120,9 +149,15 @@ class Spec:
 
 @dataclass(frozen=True)
 class Candidate:
+    """A room; ``openings``: (side 0-3, from, to) gaps in its walls (``Opening``; ``to`` inf: to
+    the side's end); ``row``: the
+    units (``wall`` specs) standing along an open side, which the follower follows there."""
+
     width: float
     path_length: float
     specs: tuple[Spec, ...]
+    openings: tuple[tuple[int, float, float], ...] = ()
+    row: tuple[Spec, ...] = ()
 
 
 def piece(spec: Spec, name: str, width: float, height: float) -> Piece:
@@ -145,11 +180,64 @@ def piece(spec: Spec, name: str, width: float, height: float) -> Piece:
     return Piece(name=name, material=spec.material, polygon=[tuple(q) for q in np.round(pts, 3)])
 
 
+def uncovered(c: Candidate, height: float) -> list[tuple[int, float, float]]:
+    """(side, from, to): the stretches of the openings with no unit against that side."""
+    out, sides = [], (c.width, height, c.width, height)
+    for side, a, b in c.openings:
+        b = min(b, sides[side])
+        cover = sorted(
+            (s.p[1], s.p[1] + s.p[2])
+            for s in c.specs + c.row
+            if s.kind == "wall" and s.p[0] == side
+        )
+        start = a
+        for u, v in cover + [(b, b)]:
+            if u > start:
+                out.append((side, start, min(u, b)))
+            start = max(start, v)
+            if start >= b:
+                break
+    return [(side, u, v) for side, u, v in out if v - u > 1e-9]
+
+
+def shape(c: Candidate) -> str:
+    """Which of ``SHAPES`` the candidate is."""
+    return "closed" if not c.openings else "open-side" if c.row else "doorway"
+
+
+def fits(spec: Spec) -> bool:
+    """A piece's size within ``SIZE`` (each side of a box, a round piece across, a unit's length;
+    a unit some depth): random pieces start so, and a mutation must not take them out."""
+    if spec.kind == "box":
+        return all(SIZE[0] <= v <= SIZE[1] for v in spec.p[2:4])
+    if spec.kind == "round":
+        return SIZE[0] <= 2 * spec.p[2] <= SIZE[1]
+    return SIZE[0] <= spec.p[2] <= SIZE[1] and spec.p[3] > 0
+
+
 def office(c: Candidate, bounds: Bounds) -> Office | None:
     """The candidate's office, or None where it is not one (outside the room, in the lane,
-    overlapping)."""
+    overlapping, or with a stretch without wall the follower could not cross straight: longer than
+    ``MAX_GAP`` or reaching into a corner's turn)."""
     height = bounds.length(c.width, c.path_length)
-    pieces = [piece(s, f"{s.kind}-{k + 1}", c.width, height) for k, s in enumerate(c.specs)]
+    if not all(fits(s) for s in c.specs + c.row):
+        return None
+    gaps = uncovered(c, height)
+    if not c.row and (  # doorways: each 0.8-2 m wide, no unit standing in one
+        any(not DOORWAY[0] <= b - a <= DOORWAY[1] for _, a, b in c.openings)
+        or sum(v - u for _, u, v in gaps) < sum(b - a for _, a, b in c.openings) - 1e-9
+    ):
+        return None
+    for side, u, v in gaps:
+        along = c.width if side in (0, 2) else height
+        if (
+            v - u > MAX_GAP
+            or u < bounds.clearance + CORNER
+            or v > along - bounds.clearance - CORNER
+        ):
+            return None
+    specs = c.specs + c.row
+    pieces = [piece(s, f"{s.kind}-{k + 1}", c.width, height) for k, s in enumerate(specs)]
     pts = [p.points() for p in pieces]
     if any(np.any(q < 0) or np.any(q > (c.width + 1e-9, height + 1e-9)) for q in pts):
         return None
@@ -165,7 +253,15 @@ def office(c: Candidate, bounds: Bounds) -> Office | None:
                 or points_in_polygon(pts[j][:1], pts[i])[0]
             ):
                 return None
-    return Office(room=(round(c.width, 3), round(height, 3)), pieces=pieces)
+    sides = (c.width, height, c.width, height)
+    openings = [
+        Opening(side=SIDES[k], span=(round(a, 3), round(min(b, sides[k]), 3)))
+        for k, a, b in c.openings
+    ]
+    try:
+        return Office(room=(round(c.width, 3), round(height, 3)), openings=openings, pieces=pieces)
+    except ValueError:  # an opening off its side
+        return None
 
 
 def random_spec(rng: np.random.Generator, width: float, height: float, bounds: Bounds) -> Spec:
@@ -185,12 +281,57 @@ def random_spec(rng: np.random.Generator, width: float, height: float, bounds: B
     return Spec(kind, material, (side, rng.uniform(0, along - length), length, depth))
 
 
-def random_candidate(rng: np.random.Generator, bounds: Bounds) -> tuple[Candidate, Office]:
+def random_openings(
+    rng: np.random.Generator, shape: str, width: float, height: float, bounds: Bounds
+) -> tuple[tuple[tuple[int, float, float], ...], tuple[Spec, ...]]:
+    """Openings and an open side's row of units for a ``shape`` (``SHAPES``)."""
+    if shape == "closed":
+        return (), ()
+    inner = bounds.clearance + CORNER  # the lane's straight legs start this far along a side
+    if shape == "doorway":
+        doors = []
+        for _ in range(int(rng.integers(1, 3))):
+            side = int(rng.integers(4))
+            along = width if side in (0, 2) else height
+            w = rng.uniform(*DOORWAY)
+            if along - 2 * inner > w:
+                a = rng.uniform(inner, along - inner - w)
+                doors.append((side, float(a), float(a + w)))
+        return tuple(doors), ()
+    side = int(rng.integers(4))  # open-side: the whole side open, a row of units along it
+    along = width if side in (0, 2) else height
+
+    def unit(u: float, length: float) -> Spec:
+        depth = rng.uniform(0.1, bounds.clearance - bounds.half_width)
+        return Spec("wall", str(rng.choice(OFFICE_MATERIALS)), (side, u, length, depth))
+
+    # units at both ends reach past the lane's corner turns; gaps only along its straight leg
+    first, last = rng.uniform(min(inner, SIZE[1]), SIZE[1], 2)
+    row, u, end = [unit(0.0, first)], first, along - last
+    while end - u > MAX_GAP:
+        gap, length = rng.uniform(0.3, MAX_GAP), rng.uniform(*SIZE)
+        if u + gap + length > end - 0.3:
+            break
+        row.append(unit(u + gap, length))
+        u += gap + length
+    row.append(unit(end, last))
+    return ((side, 0.0, np.inf),), tuple(row)  # to the side's end, whatever the room's size
+
+
+def random_candidate(
+    rng: np.random.Generator, bounds: Bounds, shapes: tuple[str, ...] = SHAPES
+) -> tuple[Candidate, Office]:
     while True:
-        c = Candidate(
-            float(rng.uniform(*bounds.width)), float(rng.uniform(*bounds.path_length)), ()
+        width, path_length = (
+            float(rng.uniform(*bounds.width)),
+            float(rng.uniform(*bounds.path_length)),
         )
-        height = bounds.length(c.width, c.path_length)
+        height = bounds.length(width, path_length)
+        shape = str(rng.choice(shapes))
+        openings, row = random_openings(rng, shape, width, height, bounds)
+        c = Candidate(width, path_length, (), openings, row)
+        if shape != "closed" and (not openings or office(c, bounds) is None):
+            continue
         n = int(rng.integers(N_PIECES[0], N_PIECES[1] + 1))
         for _ in range(200):  # place one at a time, each where it fits
             if len(c.specs) == n:
@@ -204,7 +345,7 @@ def mutate(rng: np.random.Generator, c: Candidate, bounds: Bounds) -> tuple[Cand
     """A small change (room, one piece's place, size, angle or material; a piece added,
     removed or replaced) that is still an office."""
     while True:
-        move = rng.integers(6)
+        move = rng.integers(7 if c.openings else 6)
         specs = list(c.specs)
         k = int(rng.integers(len(specs)))
         new = c
@@ -225,6 +366,20 @@ def mutate(rng: np.random.Generator, c: Candidate, bounds: Bounds) -> tuple[Cand
             specs[k] = replace(specs[k], p=tuple(float(v) for v in p))
         elif move == 3:
             specs[k] = replace(specs[k], material=str(rng.choice(OFFICE_MATERIALS)))
+        elif move == 6 and c.openings:  # an opening moved or resized, or a row unit changed
+            side, a, b = c.openings[int(rng.integers(len(c.openings)))]
+            if c.row:
+                row = list(c.row)
+                j = int(rng.integers(len(row)))
+                p = np.array(row[j].p) + rng.normal(0, 1, 4) * [0, 0.1, 0.1, 0.03]
+                if rng.random() < 0.3:
+                    row[j] = replace(row[j], material=str(rng.choice(OFFICE_MATERIALS)))
+                row[j] = replace(row[j], p=tuple(float(v) for v in p))
+                new = replace(c, row=tuple(row))
+            else:
+                shift, grow = rng.normal(0, 0.1, 2)
+                others = [o for o in c.openings if o != (side, a, b)]
+                new = replace(c, openings=(*others, (side, a + shift, b + shift + grow)))
         elif move == 4 and len(specs) > N_PIECES[0]:
             del specs[k]
         else:
@@ -247,9 +402,11 @@ def dump(o: Office, path: Path, header: str) -> None:
     data = {
         "room": list(o.room),
         "walls": o.walls,
+        "openings": [{"side": q.side, "span": list(q.span)} for q in o.openings],
         "pieces": [
             {"name": p.name, "material": p.material}
             | ({"circle": [round(v, 3) for v in p.circle]} if p.circle else {})
+            | ({"sides": p.sides} if p.circle and p.sides != CIRCLE_SIDES else {})
             | ({"polygon": [[round(x, 3), round(y, 3)] for x, y in p.polygon]} if p.polygon else {})
             for p in o.pieces
         ],
@@ -289,6 +446,13 @@ def main() -> None:
     ap.add_argument("--refine", type=int, help="local refinement steps (default: trials / 2)")
     ap.add_argument("--seed", type=int, default=0, help="the search's random stream")
     ap.add_argument(
+        "--shapes",
+        nargs="+",
+        choices=SHAPES,
+        default=list(SHAPES),
+        help="room shapes the random offices are drawn from (default: all)",
+    )
+    ap.add_argument(
         "--duration", type=float, default=300.0, help="simulated s per candidate (3 real laps)"
     )
     opts = ap.parse_args()
@@ -304,7 +468,8 @@ def main() -> None:
         f"room width {b.width[0]:.2f}-{b.width[1]:.2f} m, lane {b.path_length[0]:.1f}-"
         f"{b.path_length[1]:.1f} m long, lane half-width {b.half_width:.2f} m"
     )
-    best, best_office, best_score = None, None, np.inf
+    best, best_office, best_rank = None, None, (2, 0, np.inf)
+    per_shape: dict[str, tuple[int, int, float]] = {}
     columns = (
         TextColumn("{task.description}"),
         BarColumn(),
@@ -315,14 +480,25 @@ def main() -> None:
         task = progress.add_task("random", total=opts.trials + refine)
         for step in range(opts.trials + refine):
             if step < opts.trials or best is None:
-                c, o = random_candidate(rng, b)
+                c, o = random_candidate(rng, b, tuple(opts.shapes))
             else:
                 c, o = mutate(rng, best, b)
-            s = score(evaluate(o, args), real)
-            if s < best_score:
-                best, best_office, best_score = c, o, s
+            r = rank(evaluate(o, args), real)
+            per_shape[shape(c)] = min(per_shape.get(shape(c), r), r)
+            if r < best_rank:
+                best, best_office, best_rank = c, o, r
             stage = "random" if step < opts.trials else "refine"
-            progress.update(task, advance=1, description=f"{stage}, best {100 * best_score:.0f} %")
+            progress.update(
+                task,
+                advance=1,
+                description=f"{stage}, best: no echo + flicker {'missed' if best_rank[0] else 'met'}"
+                f", {-best_rank[1]} bins, worst {100 * best_rank[2]:.0f} %",
+            )
+    for name, (miss, bins, worst) in sorted(per_shape.items()):
+        console.print(
+            f"best {name}: no echo + flicker {'missed' if miss else 'met'}, {-bins} bins within"
+            f" 20 %, worst {100 * worst:.0f} %"
+        )
     sim = evaluate(best_office, args)
     console.print(table(real, {f"best ({opts.duration:g} s)": sim}))
     worst = STATS[int(np.argmax(np.abs(sim - real) / real))]
@@ -331,9 +507,11 @@ def main() -> None:
         opts.out,
         f"An office for eval.bench.sim_calibration, found by\n"
         f"  python -m eval.bench.office_search {opts.csv} --out {opts.out} --trials {opts.trials}"
-        f" --refine {refine} --seed {opts.seed} --duration {opts.duration:g}\n"
-        f"Score (worst relative error of no echo, flicker, 10 range bins; bench seed 0):"
-        f" {100 * best_score:.0f} %, at {worst}.\n",
+        f" --refine {refine} --seed {opts.seed} --duration {opts.duration:g}"
+        f" --shapes {' '.join(opts.shapes)}\n"
+        f"Bench: {weave_label(args)}, seed {args.seed}. Within 20 %: {within(sim, real)} of 12"
+        f" (no echo + flicker {'missed' if best_rank[0] else 'met'}, {-best_rank[1]} bins);"
+        f" worst {100 * best_rank[2]:.0f} %, at {worst}.\n",
     )
     console.print(f"wrote {opts.out}")
 

@@ -3,10 +3,11 @@
     .venv/bin/python -m eval.bench.sim_calibration ../shared/data/ultrasonic/uci-wall-following-24.csv
 
 Takes every second real sensor (a 12 x 30 deg ring like ours), simulates a comparable scene (an
-office: a rectangular room and its furniture from a YAML file, ``--office``, by default
-configs/uci_office.yaml, which ``eval.bench.office_search`` found; the robot following the walls
-clockwise with the wall on its left, weaving as the real one does, the ring read at the data's
-rate) and prints, side by side,
+office: a rectangular room, its openings and its furniture from a YAML file, ``--office``, by
+default configs/uci_office.yaml; the robot following the walls clockwise with the wall on its left,
+weaving 0.05 m either side every 4-6 s (drawn from the seed's stream), as the bench always did, or
+as the real one does with ``--real-weave``; the ring read at the data's rate) and prints, side by
+side,
 the statistics a robotics engineer would compare: no-echo rate overall and per sensor direction,
 the range distribution of the echoes (deciles and a binned histogram), frame-to-frame jitter
 (median |difference| of consecutive readings of a sensor, both echoes) and the flicker rate
@@ -39,6 +40,9 @@ NEAR_WALL = 1.0  # m: echoes of the followed-wall sensor nearer than this are th
 OFFICE_FILE = Path(__file__).resolve().parents[2] / "configs" / "uci_office.yaml"
 OFFICE_MATERIALS = ("plaster", "foam_brick", "wood", "metal")  # an office's (world.MATERIALS)
 CIRCLE_SIDES = 16
+SIDES = ("bottom", "right", "top", "left")
+OLD_WEAVE = 0.05  # m: the bench's weave until d6cb3c3 (period drawn uniform 4-6 s)
+OLD_WEAVE_PERIOD = (4.0, 6.0)
 LANE_MARGIN = 0.1  # m kept between the robot's ring, at the far end of its weave, and furniture
 
 
@@ -67,6 +71,7 @@ class Piece(_Section):
         None, min_length=2, description="vertices, m (two: a flat panel such as a door)"
     )
     circle: tuple[float, float, float] | None = Field(None, description="x, y, radius, m")
+    sides: int = Field(CIRCLE_SIDES, ge=3, description="of the polygon a circle is drawn as")
 
     @model_validator(mode="after")
     def _one_shape(self) -> "Piece":
@@ -79,7 +84,7 @@ class Piece(_Section):
     def points(self) -> np.ndarray:
         if self.circle is not None:
             x, y, radius = self.circle
-            ang = np.linspace(0.0, 2 * np.pi, CIRCLE_SIDES, endpoint=False)
+            ang = np.linspace(0.0, 2 * np.pi, self.sides, endpoint=False)
             return np.stack([x + radius * np.cos(ang), y + radius * np.sin(ang)], axis=1)
         return np.asarray(self.polygon, float)
 
@@ -87,12 +92,23 @@ class Piece(_Section):
         return polygon_segments(self.points(), closed=len(self.polygon or ()) != 2)
 
 
+class Opening(_Section):
+    """A gap in one of the room's walls onto a larger space whose walls are beyond the ring's
+    range (nothing there to echo): a doorway, or a whole side open onto an open-plan floor."""
+
+    side: Literal[SIDES]
+    span: tuple[float, float] = Field(
+        description="from, to, m along the side (bottom / top: x; right / left: y)"
+    )
+
+
 class Office(_Section):
     """A rectangular office, ``room`` = width x height m with its corner at the origin, walls of
-    ``walls``, and its furniture."""
+    ``walls`` except where ``openings`` are, and its furniture."""
 
     room: tuple[float, float]
     walls: Literal[OFFICE_MATERIALS] = "plaster"
+    openings: list[Opening] = []
     pieces: list[Piece] = []
 
     @model_validator(mode="after")
@@ -104,12 +120,43 @@ class Office(_Section):
             pts = piece.points()
             if np.any(pts < -1e-9) or np.any(pts > np.array(self.room) + 1e-9):
                 raise ValueError(f"pieces.{k} ({piece.name!r}) reaches outside the room")
+        for side in SIDES:
+            spans = sorted(o.span for o in self.openings if o.side == side)
+            for a, b in spans:
+                if not 0 <= a < b <= self.side_length(side) + 1e-9:
+                    raise ValueError(
+                        f"openings: {side} span {[a, b]} is not within 0-{self.side_length(side):g} m"
+                    )
+            if any(b0 > a1 for (_, b0), (a1, _) in zip(spans, spans[1:])):
+                raise ValueError(f"openings: {side} spans overlap")
         return self
 
-    def world(self) -> World:
+    def side_length(self, side: str) -> float:
+        return self.room[0] if side in ("bottom", "top") else self.room[1]
+
+    def wall_segments(self) -> np.ndarray:
+        """``(S, 4)`` the room's walls, each side split around its openings."""
         width, height = self.room
-        walls = polygon_segments(np.array([[0, 0], [width, 0], [width, height], [0, height]]))
-        parts = [(walls, self.walls)] + [(p.segments(), p.material) for p in self.pieces]
+        ends = {  # a point along each side at distance u from its start
+            "bottom": lambda u: (u, 0.0),
+            "right": lambda u: (width, u),
+            "top": lambda u: (u, height),
+            "left": lambda u: (0.0, u),
+        }
+        segs = []
+        for side in SIDES:
+            start = 0.0
+            spans = sorted(o.span for o in self.openings if o.side == side)
+            for a, b in [*spans, (self.side_length(side), None)]:
+                if a > start:
+                    segs.append([*ends[side](start), *ends[side](a)])
+                start = b
+        return np.array(segs, float).reshape(-1, 4)
+
+    def world(self) -> World:
+        parts = [(self.wall_segments(), self.walls)] + [
+            (p.segments(), p.material) for p in self.pieces
+        ]
         segs = np.concatenate([seg for seg, _ in parts])
         mats = np.concatenate([np.full(len(seg), material_id(m)) for seg, m in parts])
         return World("office", segs, mats)
@@ -251,12 +298,14 @@ def simulate(office: Office, args: argparse.Namespace) -> np.ndarray:
         raise ValueError(
             f"furniture within {half_width:.2f} m of the wall follower's path: {', '.join(blocked)}"
         )
-    truth = wall_following(
-        loop, args.speed, args.duration, args.heading_swing, args.weave, args.weave_period
+    rng = np.random.default_rng(args.seed)
+    # one period, or drawn from the seed's stream before the sensors' noise (as the old bench did)
+    period = (
+        args.weave_period[0] if len(args.weave_period) == 1 else rng.uniform(*args.weave_period)
     )
+    truth = wall_following(loop, args.speed, args.duration, args.heading_swing, args.weave, period)
     ring = RingConfig(radius=args.ring_radius, min_range=args.min_range, fov_deg=args.fov)
     cfg = UltrasonicConfig(ring=ring, cycle_hz=args.cycle_hz)
-    rng = np.random.default_rng(args.seed)
     stream = simulate_ultrasonic(office.world(), truth, cfg, 0.0, args.duration, rng)
     return np.stack([f.ranges for f in assemble_frames(stream, cfg.ring.n_sensors)])
 
@@ -295,10 +344,22 @@ def parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--weave",
         type=float,
-        help="m either side of the set wall distance (default: the real ring's, followed_wall)",
+        default=OLD_WEAVE,
+        help="m either side of the set wall distance (default: %(default)s)",
     )
     parser.add_argument(
-        "--weave-period", type=float, help="s (default: the real ring's, followed_wall)"
+        "--weave-period",
+        type=float,
+        nargs="+",
+        default=list(OLD_WEAVE_PERIOD),
+        metavar="S",
+        help="s; two values: drawn uniformly between them from the seed's stream "
+        "(default: %(default)s)",
+    )
+    parser.add_argument(
+        "--real-weave",
+        action="store_true",
+        help="weave as the real ring's wall follower does (followed_wall: about 0.21 m, 18.8 s)",
     )
     parser.add_argument("--ring-radius", type=float, default=0.27, help="SCITOS G5 sonar ring, m")
     parser.add_argument(
@@ -312,12 +373,20 @@ def parser() -> argparse.ArgumentParser:
 
 
 def weave_from(ring: np.ndarray, args: argparse.Namespace) -> None:
-    """Unset ``--weave`` / ``--weave-period``: the real ring's, read off its followed-wall sensor."""
-    trace = followed_wall(ring, args.cycle_hz, args.ring_radius)
-    if args.weave is None:
+    """With ``--real-weave``: ``--weave`` / ``--weave-period`` the real ring's, read off its
+    followed-wall sensor; else the options' (checked: one period or a range of two)."""
+    if len(args.weave_period) not in (1, 2) or min(args.weave_period) <= 0:
+        raise ValueError(f"--weave-period: one or two positive s, got {args.weave_period}")
+    if args.real_weave:
+        trace = followed_wall(ring, args.cycle_hz, args.ring_radius)
         args.weave = trace["weave_amplitude"]
-    if args.weave_period is None:
-        args.weave_period = trace["weave_period_s"]
+        args.weave_period = [trace["weave_period_s"]]
+
+
+def weave_label(args: argparse.Namespace) -> str:
+    period = args.weave_period
+    when = f"{period[0]:g} s" if len(period) == 1 else f"{period[0]:g}-{period[1]:g} s (seeded)"
+    return f"weave {args.weave:.3g} m, {when}" + (" (the real ring's)" if args.real_weave else "")
 
 
 def main() -> None:
@@ -342,7 +411,7 @@ def main() -> None:
     print()
     print(
         f"| statistic | real (UCI, {args.csv.name}) | simulated ({args.office.name}, "
-        f"{office.room[0]:g} x {office.room[1]:g} m) |"
+        f"{office.room[0]:g} x {office.room[1]:g} m, {weave_label(args)}, seed {args.seed}) |"
     )
     print("|---|---|---|")
     print(
