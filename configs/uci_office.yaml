@@ -1,9 +1,9 @@
-# The bench's default office: its hand-built one until d6cb3c3 (1146dc4's
-# sim_calibration.office(6.5, 5.5), the same coordinates and materials): plaster walls, a wooden door and cupboard along them; a desk, chair,
-# cabinet, pillar, round table and waste bin inside, clear of the wall-following lane.
+# The office of eval.bench.sim_calibration, hand-built (it was sim_calibration.office(6.5, 5.5)
+# until 1146dc4): plaster walls, a wooden door and cupboard along them; a desk, chair, cabinet,
+# pillar, round table and waste bin inside, clear of the wall-following lane.
 # It has more of the 12 scored statistics within 20 % of the real ring's (5: no echo, flicker,
-# 0.5-1, 1.5-2, 2.5-3 m) than any office eval.bench.office_search found within its rules (see
-# configs/uci_office_open.yaml); the same as configs/uci_office_old.yaml.
+# 0.5-1, 1.5-2, 2.5-3 m) than any office eval.bench.office_search found within its rules (README,
+# "Against real ultrasonic data").
 room: [6.5, 5.5]
 walls: plaster
 pieces:

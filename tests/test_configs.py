@@ -15,6 +15,7 @@ from backend.mapper import MapperConfig
 from egst_graph.config import SimConfig, load, load_yaml
 from eval.ablation import AblationConfig
 from eval.ablation import load_config as load_ablation
+from eval.bench.sim_calibration import Office, load_office
 from frontend.checkpoint import model_paths
 from frontend.inference import DEFAULT_MODEL
 from frontend.recipe import RecipeConfig, load_recipe
@@ -29,6 +30,7 @@ LOADERS = {
     "ablation": load_ablation,
     "demo": load_ablation,
     "recipe": load_recipe,
+    "uci_office": load_office,
 }
 MODELS = {
     "map_": MapperConfig,
@@ -37,6 +39,7 @@ MODELS = {
     "ablation": AblationConfig,
     "demo": AblationConfig,
     "recipe": RecipeConfig,
+    "uci_office": Office,
 }
 # the stages of the shipped model, in order (the recipe): the same network and the same kind of
 # recordings; some have dead sensors in their training recordings, the last two three times as

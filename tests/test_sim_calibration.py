@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from egst_graph.config import ConfigError
+from egst_graph.config import ConfigError, build
 from eval.bench.office_search import (
     DOORWAY,
     MAX_GAP,
@@ -121,9 +121,6 @@ def _bench_args(**kw):
     return bench_parser().parse_args(argv)
 
 
-OLD_OFFICE_FILE = OFFICE_FILE.with_name("uci_office_old.yaml")
-
-
 def test_the_shipped_office_loads_into_a_world_with_its_furniture_clear_of_the_lane():
     office = load_office(OFFICE_FILE)
     world = office.world()
@@ -161,7 +158,7 @@ def test_an_office_file_with_a_bad_key_or_piece_is_refused_naming_it(tmp_path):
 
 
 def test_the_old_hand_built_office_is_1146dc4s_office_6_5_by_5_5():
-    office = load_office(OLD_OFFICE_FILE)
+    office = load_office(OFFICE_FILE)
     assert office.room == (6.5, 5.5) and office.walls == "plaster" and office.openings == []
     by_name = {p.name: p for p in office.pieces}
     assert [p.material for p in office.pieces] == [
@@ -176,7 +173,7 @@ def test_the_old_office_with_the_benchs_default_weave_reproduces_the_old_table()
     # The bench before d6cb3c3 (1146dc4, office(6.5, 5.5), weave 0.05 m every 4-6 s), seed 0:
     # no echo 14.2 %, flicker 2.9 %, bins 8.2 32.1 13.0 15.4 10.4 6.8 5.6 3.7 3.0 1.7 %.
     args = bench_parser().parse_args(["real.csv"])
-    sim = vector(statistics(simulate(load_office(OLD_OFFICE_FILE), args)))
+    sim = vector(statistics(simulate(load_office(OFFICE_FILE), args)))
     old = [14.2, 2.9, 8.2, 32.1, 13.0, 15.4, 10.4, 6.8, 5.6, 3.7, 3.0, 1.7]
     assert 100 * sim == pytest.approx(old, abs=0.06)
 
@@ -365,8 +362,8 @@ def test_the_shipped_offices_openings_are_doorways_on_the_lanes_straight_legs():
             assert a >= clearance + 0.5 - 1e-3 and b <= along - clearance - 0.5 + 1e-3
 
 
-def test_the_open_office_has_its_bottom_side_open_and_its_lane_clear():
-    office = load_office(OFFICE_FILE.with_name("uci_office_open.yaml"))
+def test_an_office_open_on_one_side_has_three_walls_and_its_lane_clear():
+    office = build(Office, {"room": [4.4, 5.0], "openings": [{"side": "bottom", "span": [0, 4.4]}]})
     width, height = office.room
     assert office.openings == [Opening(side="bottom", span=(0.0, width))]
     walls = office.wall_segments()

@@ -1,7 +1,7 @@
 """Search for a furnished office whose simulated ring reads like the real one (UCI wall following).
 
     .venv/bin/python -m eval.bench.office_search ../shared/data/ultrasonic/uci-wall-following-24.csv \\
-        --out configs/uci_office.yaml --trials 200 --seed 0
+        --out runs/office.yaml --trials 200 --seed 0
 
 A random search over offices, then a local refinement (hill climbing) of the best one. Each
 candidate runs the bench (``sim_calibration``: its wall follower, sensors, defaults and noise seed)
