@@ -103,6 +103,12 @@ def test_followed_wall_reads_distance_weave_and_lap_off_the_wall_side_sensor():
     assert followed_wall(_ring(lap), rate, ring_radius=0.27)["lap_s"] == pytest.approx(100.0)
 
 
+def test_followed_wall_refuses_readings_too_short_for_a_lap():
+    rate = 10.0
+    with pytest.raises(ValueError, match="too few for a period"):
+        followed_wall(_ring(0.6 + 0.05 * np.sin(np.arange(400) / 8.0)), rate, ring_radius=0.27)
+
+
 def test_followed_wall_refuses_a_ring_that_never_sees_the_wall():
     with pytest.raises(ValueError, match="sensor 9: fewer than 10 echoes nearer than 1.0 m"):
         followed_wall(_ring(np.full(100, INF)), 10.0, ring_radius=0.27)

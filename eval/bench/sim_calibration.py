@@ -257,6 +257,8 @@ def _first_peak(x: np.ndarray, valid: np.ndarray, lo: int, hi: int) -> int:
     its period, the first one is the period."""
     y = np.where(valid, x - x[valid].mean(), 0.0)
     lags = np.arange(lo, min(hi, len(x) - 1) + 1)
+    if len(lags) == 0:
+        raise ValueError(f"{len(x)} readings: too few for a period of {lo} or more")
     ac = np.array(
         [np.dot(y[:-k], y[k:]) / max(1, np.count_nonzero(valid[:-k] & valid[k:])) for k in lags]
     )
@@ -397,10 +399,13 @@ def main() -> None:
         sim_ring = simulate(office, args)
     except (ConfigError, ValueError) as err:
         sys.exit(str(err))
+    try:
+        trace = [followed_wall(x, args.cycle_hz, args.ring_radius) for x in (ring, sim_ring)]
+    except ValueError as err:
+        sys.exit(f"--duration {args.duration:g}: {err}; the lap is looked for 60-300 s back")
     real, sim = statistics(ring), statistics(sim_ring)
     print("| wall follower, from the followed-wall sensor | real | simulated |")
     print("|---|---|---|")
-    trace = [followed_wall(x, args.cycle_hz, args.ring_radius) for x in (ring, sim_ring)]
     for key, label in (
         ("wall_distance", "centre to wall, m"),
         ("weave_amplitude", "weave amplitude, m"),
