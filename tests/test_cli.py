@@ -32,7 +32,7 @@ def egst(*args, **env) -> tuple[int, str]:
 
 
 def test_every_command_shows_an_example_and_its_defaults():
-    assert len(COMMANDS) == 15
+    assert len(COMMANDS) == 16
     for name in COMMANDS:
         code, text = egst(name, "--help")
         assert code == 0 and "Example:" in text, name
@@ -60,6 +60,7 @@ WRITERS = {
     "simulate": ["simulate", "paper-room", "--out", "{out}"],
     "carmen-to-bag": ["carmen-to-bag", "no.log", "--out", "{out}"],
     "train": ["train", "--config", "no.yaml", "--out", "{out}"],
+    "recipe": ["recipe", "no.yaml", "--out", "{out}"],
     "frontend": ["frontend", "no-rec", "--out", "{out}"],
     "map": ["map", "no-rec", "--out", "{out}"],
     "lidar": ["lidar", "no-rec", "--out", "{out}"],
@@ -105,6 +106,16 @@ def test_a_full_or_read_only_disk_is_one_line_naming_the_path(
     exit_code, text = egst(*[a.format(out=out) for a in WRITERS[command]])
     monkeypatch.undo()
     _one_line_error(exit_code, text, f"{out}: cannot write in ", words)
+
+
+def test_a_bad_recipe_is_one_line_before_any_stage_runs(tmp_path):
+    _one_line_error(
+        *egst("recipe", tmp_path / "no.yaml", "--out", tmp_path / "r"), "no such config"
+    )
+    bad = tmp_path / "recipe.yaml"
+    bad.write_text("stages: [{name: a, train: configs/train_default.yaml, init: b}]\n")
+    _one_line_error(*egst("recipe", bad, "--out", tmp_path / "r"), "init 'b' is not an earlier")
+    assert not (tmp_path / "r" / "times.json").exists()
 
 
 def test_a_path_under_a_file_is_refused(tmp_path):
