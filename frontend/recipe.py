@@ -22,7 +22,7 @@ import yaml
 from pydantic import Field, model_validator
 
 from egst_graph.atomic import atomic_write_text
-from egst_graph.config import _Section, build, load, load_yaml
+from egst_graph.config import ConfigError, _Section, build, load, load_yaml
 from frontend.train import TrainConfig
 
 
@@ -69,6 +69,8 @@ def stage_config(stage: Stage, out: Path) -> dict[str, Any]:
         section = data
         for part in parents:
             section = section.setdefault(part, {})
+            if not isinstance(section, dict):
+                raise ConfigError(f"stage {stage.name}: set {key}: {part} is not a section")
         section[leaf] = value
     build(TrainConfig, data, f"{stage.train} (stage {stage.name})")
     return data

@@ -90,6 +90,8 @@ def test_bad_recipes_are_refused_before_any_stage_runs(tmp_path):
     train = FakeTrain()
     with pytest.raises(ConfigError, match=r"stage second\): batch_siz: unknown key"):
         run_recipe(_recipe(set={"batch_siz": 32}), tmp_path, train, str)
+    with pytest.raises(ConfigError, match="set lr.warm: lr is not a section"):
+        run_recipe(_recipe(set={"lr.warm": 1}), tmp_path, train, str)
     with pytest.raises(ConfigError, match="no such config file"):
         run_recipe(_recipe(train=str(tmp_path / "nope.yaml")), tmp_path, train, str)
     assert train.commands == []
