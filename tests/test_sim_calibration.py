@@ -29,11 +29,11 @@ from eval.bench.office_search import (
 )
 from eval.bench.office_search import office as search_office
 from eval.bench.sim_calibration import (
+    BENCH_WEAVE,
     BINS,
     FOLLOWED_SENSOR,
     LANE_MARGIN,
     OFFICE_FILE,
-    OLD_WEAVE,
     Office,
     Opening,
     Piece,
@@ -135,7 +135,7 @@ def test_the_shipped_office_loads_into_a_world_with_its_furniture_clear_of_the_l
     walls = office.wall_segments()
     assert len(world.segments) == len(walls) + sum(len(p.segments()) for p in office.pieces)
     args = bench_parser().parse_args(["real.csv"])  # the bench's default weave
-    assert args.weave == OLD_WEAVE
+    assert args.weave == BENCH_WEAVE
     half_width = args.weave + args.ring_radius + LANE_MARGIN
     assert lane_intrusions(office, lane(width, height, args.wall_distance), half_width) == []
 
@@ -220,9 +220,9 @@ def test_an_opening_leaves_a_gap_in_its_wall_where_the_file_says(tmp_path):
 
 def test_the_bench_can_weave_as_the_real_ring_or_as_told():
     args = bench_parser().parse_args(["real.csv"])
-    assert (args.weave, args.weave_period, args.real_weave) == (OLD_WEAVE, [4.0, 6.0], False)
+    assert (args.weave, args.weave_period, args.real_weave) == (BENCH_WEAVE, [4.0, 6.0], False)
     weave_from(np.zeros((0, 12)), args)  # not --real-weave: the ring is not read
-    assert (args.weave, args.weave_period) == (OLD_WEAVE, [4.0, 6.0])
+    assert (args.weave, args.weave_period) == (BENCH_WEAVE, [4.0, 6.0])
     rate = 10.0
     t = np.arange(0.0, 240.0, 1.0 / rate)  # whole weave periods
     ring = _ring(0.6 + 0.2 * np.sin(2 * np.pi * t / 20.0))

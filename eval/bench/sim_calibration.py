@@ -7,8 +7,7 @@ office: a rectangular room, its openings and its furniture from a YAML file, ``-
 default configs/uci_office.yaml; the robot following the walls clockwise with the wall on its left,
 weaving 0.05 m either side every 4-6 s (drawn from the seed's stream), as the bench always did, or
 as the real one does with ``--real-weave``; the ring read at the data's rate) and prints, side by
-side,
-the statistics a robotics engineer would compare: no-echo rate overall and per sensor direction,
+side, the statistics a robotics engineer would compare: no-echo rate overall and per sensor direction,
 the range distribution of the echoes (deciles and a binned histogram), frame-to-frame jitter
 (median |difference| of consecutive readings of a sensor, both echoes) and the flicker rate
 (an echo followed by none), and how each wall follower moved, read off its followed-wall sensor
@@ -41,8 +40,8 @@ OFFICE_FILE = Path(__file__).resolve().parents[2] / "configs" / "uci_office.yaml
 OFFICE_MATERIALS = ("plaster", "foam_brick", "wood", "metal")  # an office's (world.MATERIALS)
 CIRCLE_SIDES = 16
 SIDES = ("bottom", "right", "top", "left")
-OLD_WEAVE = 0.05  # m: the bench's weave until d6cb3c3 (period drawn uniform 4-6 s)
-OLD_WEAVE_PERIOD = (4.0, 6.0)
+BENCH_WEAVE = 0.05  # m: the bench's own weave, the default (period drawn uniform 4-6 s)
+BENCH_WEAVE_PERIOD = (4.0, 6.0)
 LANE_MARGIN = 0.1  # m kept between the robot's ring, at the far end of its weave, and furniture
 
 
@@ -346,14 +345,14 @@ def parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--weave",
         type=float,
-        default=OLD_WEAVE,
+        default=BENCH_WEAVE,
         help="m either side of the set wall distance (default: %(default)s)",
     )
     parser.add_argument(
         "--weave-period",
         type=float,
         nargs="+",
-        default=list(OLD_WEAVE_PERIOD),
+        default=list(BENCH_WEAVE_PERIOD),
         metavar="S",
         help="s; two values: drawn uniformly between them from the seed's stream "
         "(default: %(default)s)",
