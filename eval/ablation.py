@@ -59,7 +59,7 @@ from eval.baselines.sonar_map import integrate_readings
 from eval.metrics import TruthMap, score_run, truth_map
 from frontend.baselines import KissIcpScanOdometry
 from frontend.checkpoint import model_paths
-from frontend.data import SPLIT_SEED_BASE
+from frontend.data import seen_by
 from frontend.inference import DEFAULT_MODEL, FrontEnd
 from frontend.oracle import OracleFrontEnd
 
@@ -220,29 +220,21 @@ class FrontEnds:
             return OracleFrontEnd(truth, rec.ring, seed=seed)
         return FrontEnd.load(self.path)
 
-    def training_seeds(self) -> dict[str, Any] | None:
-        """The worlds and seeds the model trained and calibrated on, from its model.json."""
-        data = self.meta.get("config", {}).get("data")
-        if data is None:
-            return None
-        return {
-            "worlds": list(data["worlds"]),
-            "train": [SPLIT_SEED_BASE["train"], SPLIT_SEED_BASE["train"] + data["train_seeds"] - 1],
-            "val": [SPLIT_SEED_BASE["val"], SPLIT_SEED_BASE["val"] + data["val_seeds"] - 1],
-        }
+    def training_seeds(self) -> list[dict[str, Any]] | None:
+        """The worlds and seeds each stage of the model trained and calibrated on (its
+        model.json), or None where it does not say."""
+        return seen_by(self.meta) or None
 
     def check_held_out(self, recordings: tuple[RecordingSpec, ...]) -> None:
-        seen = self.training_seeds()
-        if seen is None:
-            return
-        for r in (r for r in recordings if r.bag is None):
-            for split in ("train", "val"):
-                lo, hi = seen[split]
-                if r.world in seen["worlds"] and lo <= r.seed <= hi:
-                    raise AblationError(
-                        f"recording {r.name}: model {self.path} used seeds {lo}..{hi} of {r.world} "
-                        f"for {split}; choose a held-out seed"
-                    )
+        for seen in self.training_seeds() or []:
+            for r in (r for r in recordings if r.bag is None):
+                for split in ("train", "val"):
+                    lo, hi = seen[split]
+                    if r.world in seen["worlds"] and lo <= r.seed <= hi:
+                        raise AblationError(
+                            f"recording {r.name}: model {self.path} used seeds {lo}..{hi} of "
+                            f"{r.world} for {split}; choose a held-out seed"
+                        )
 
     def _describe(self) -> dict[str, Any]:
         """What run.json and the table's header say about the front end."""
@@ -657,10 +649,11 @@ def header_text(cfg: AblationConfig, frontends: FrontEnds, config_source: str) -
         held_out = "the model's training seeds are unknown (its model.json has no data config)"
     else:
         model = f"{front['kind']} `{front['file']}` (sha256 {front['sha256'][:12]})"
-        held_out = (
-            f"the model trained on seeds {seeds['train'][0]}..{seeds['train'][1]} and calibrated on "
-            f"{seeds['val'][0]}..{seeds['val'][1]} of {', '.join(seeds['worlds'])}, none of these"
-        )
+        held_out = "; ".join(
+            f"the model trained on seeds {s['train'][0]}..{s['train'][1]} and calibrated on "
+            f"{s['val'][0]}..{s['val'][1]} of {', '.join(s['worlds'])}"
+            for s in seeds
+        ) + (", none of these" if len(seeds) == 1 else " (its stages), none of these")
     back = f"`{cfg.mapper}`" if cfg.mapper else "built-in defaults (backend.mapper.MapperConfig)"
     lines = [
         f"# Ablation: {len(cfg.recordings)} recording(s)",

@@ -106,6 +106,25 @@ class RecordingSpec:
     dead: tuple[tuple[int, float], ...] = ()  # (sensor, s from which it is silent; 0 = always)
 
 
+def seed_ranges(data: dict) -> dict:
+    """The worlds, and the first and last world seed of the training and the validation
+    recordings, of a data config (as a model's JSON holds it)."""
+    return {
+        "worlds": list(data["worlds"]),
+        "train": [SPLIT_SEED_BASE["train"], SPLIT_SEED_BASE["train"] + data["train_seeds"] - 1],
+        "val": [SPLIT_SEED_BASE["val"], SPLIT_SEED_BASE["val"] + data["val_seeds"] - 1],
+    }
+
+
+def seen_by(meta: dict) -> list[dict]:
+    """Every training stage's :func:`seed_ranges` that a model's JSON records (``seen``); a JSON
+    from before they were recorded gives its own stage's, from its data config, or none."""
+    if "seen" in meta:
+        return meta["seen"]
+    data = meta.get("config", {}).get("data")
+    return [] if data is None else [seed_ranges(data)]
+
+
 def recording_specs(
     cfg: DataConfig, split: str, base: RingConfig = RingConfig()
 ) -> list[RecordingSpec]:

@@ -36,7 +36,15 @@ from frontend.checkpoint import (
     save_training_state,
     sha256_file,
 )
-from frontend.data import DataConfig, FrameData, SequenceDataset, WindowDataset, build_split
+from frontend.data import (
+    DataConfig,
+    FrameData,
+    SequenceDataset,
+    WindowDataset,
+    build_split,
+    seed_ranges,
+    seen_by,
+)
 from frontend.inference import DEFAULT_MODEL
 from frontend.losses import LossConfig, composed_loss, pose_loss, scan_loss
 from frontend.model import FrontendNet, ModelConfig, ScanOutput
@@ -97,6 +105,12 @@ class TrainConfig(_Section):
                 f"generator as it is: it needs learn: pose (is {self.learn!r})"
             )
         return self
+
+
+def _seen(here: dict, start_meta: dict | None) -> list[dict]:
+    """The start model's stages' seed ranges, then this stage's (once)."""
+    earlier = seen_by(start_meta) if start_meta is not None else []
+    return earlier + ([] if here in earlier else [here])
 
 
 def model_file(name: str | Path) -> str | Path:
@@ -312,6 +326,7 @@ def train(
     val_loader = torch.utils.data.DataLoader(torch.utils.data.Subset(val_ds, val_idx.tolist()), 256)
 
     net = FrontendNet(cfg.model, geometry).to(device)
+    start_meta = None
     if cfg.init is not None:
         start, start_geometry, start_meta = load_model(model_file(cfg.init))
         if start.cfg != cfg.model or start_geometry.mismatch(geometry) is not None:
@@ -358,6 +373,8 @@ def train(
             "val_recordings": len(val_data.meta),
             "worlds": list(cfg.data.worlds),
         },
+        # every stage's recordings, for the held-out checks: a later stage may draw fewer seeds
+        "seen": _seen(seed_ranges(cfg.data.model_dump()), start_meta),
     }
     if cfg.init is not None:  # which weights it started from: the file may be replaced later
         weights = model_paths(model_file(cfg.init))[0]

@@ -86,17 +86,25 @@ def test_a_seed_the_model_trained_on_is_refused(tmp_path, tiny_model_config):
         tmp_path / "m", FrontendNet(tiny_model_config, RING), RING, {"config": {"data": data}}
     )
     fronts = FrontEnds(str(tmp_path / "m"))
-    assert fronts.training_seeds() == {
-        "worlds": ["series-1"],
-        "train": [0, 9],
-        "val": [100000, 100001],
-    }
+    assert fronts.training_seeds() == [
+        {"worlds": ["series-1"], "train": [0, 9], "val": [100000, 100001]}
+    ]
     fronts.check_held_out(
         (RecordingSpec(world="series-1", seed=300001), RecordingSpec(world="l-room", seed=3))
     )
     for seed in (3, 100001):
         with pytest.raises(AblationError, match=f"series-1-{seed}: model .* used seeds"):
             fronts.check_held_out((RecordingSpec(world="series-1", seed=seed),))
+    # a later stage on fewer seeds: the earlier stage's are still refused
+    earlier = {"worlds": ["l-room"], "train": [0, 49], "val": [100000, 100001]}
+    save_model(
+        tmp_path / "m2",
+        FrontendNet(tiny_model_config, RING),
+        RING,
+        {"config": {"data": data}, "seen": [earlier, fronts.training_seeds()[0]]},
+    )
+    with pytest.raises(AblationError, match="l-room-40: model .* used seeds 0..49"):
+        FrontEnds(str(tmp_path / "m2")).check_held_out((RecordingSpec(world="l-room", seed=40),))
 
 
 def test_a_condition_keeps_the_room_and_the_trajectory():

@@ -14,7 +14,7 @@ import torch.multiprocessing as mp
 from egst_graph.config import RingConfig
 from egst_graph.frames import RingGeometry
 from frontend.checkpoint import GeometryMismatch, ModelFileError, load_model, save_model
-from frontend.data import FrameData, SequenceDataset, frames_from_recording
+from frontend.data import FrameData, SequenceDataset, frames_from_recording, seed_ranges
 from frontend.inference import FrontEnd, rollout
 from frontend.losses import composed_loss
 from frontend.model import FrontendNet
@@ -299,6 +299,22 @@ def test_the_composed_loss_punishes_a_bias_more_than_noise_of_the_same_size():
     noise[0, :, 2] = torch.tensor([0.01, -0.01, 0.01, -0.01])  # errors 0.01, 0, 0.01, 0
     # (1 / 1 + 0 + 1 / 3 + 0) / 100 / 4
     assert float(composed_loss(noise, target, scale)) == pytest.approx(1 / 300, rel=1e-5)
+
+
+def test_a_fine_tuned_model_records_every_stage_seeds(trained, tmp_path):
+    """The held-out checks read ``seen``: the start model's stages, then the new one's."""
+    out, meta = trained
+    assert meta["seen"] == [seed_ranges(TrainConfig.model_validate(TINY).data.model_dump())]
+    cfg = {**TINY, "epochs": 1, "init": str(out / "model"), "data": {"train_seeds": 3}}
+    after = train(
+        TrainConfig.model_validate(cfg),
+        tmp_path / "ft",
+        data=(toy_data([0, 1]), toy_data([7])),
+        progress=False,
+        log=lambda s: None,
+    )
+    assert after["seen"] == [meta["seen"][0], {**meta["seen"][0], "train": [0, 2]}]
+    assert json.loads((tmp_path / "ft" / "model.json").read_text())["seen"] == after["seen"]
 
 
 def test_sequence_fine_tuning_trains_only_the_pose_head(trained, tmp_path):
