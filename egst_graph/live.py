@@ -371,11 +371,13 @@ class LiveSession:
 
     def _housekeeping(self, status: bool) -> None:
         now = time.perf_counter()
-        if now - self._last_refresh >= self._refresh_every:
+        # with no new frame a refresh is run.json alone: cheap, and then most worth reading
+        idle = len(self.stamps) == self._refreshed_frames
+        if now - self._last_refresh >= (self.cfg.refresh_s if idle else self._refresh_every):
             self.refresh()
             self._last_refresh = time.perf_counter()
-            # Rewriting a long trajectory takes a while: keep refreshing to <= 5 % of the time.
-            self._refresh_every = max(self.cfg.refresh_s, 20.0 * (self._last_refresh - now))
+            if not idle:  # rewriting a long trajectory takes a while: <= 5 % of the time
+                self._refresh_every = max(self.cfg.refresh_s, 20.0 * (self._last_refresh - now))
         if status and now - self._last_status >= self.cfg.status_s:
             self._print_status()
             self._last_status = now

@@ -165,6 +165,29 @@ def test_outputs_are_refreshed_while_running(tmp_path):
     assert sorted(seen) == seen  # only ever growing, never a truncated file
 
 
+def test_run_json_keeps_its_pace_while_no_frame_comes_after_a_slow_refresh(tmp_path):
+    """A slow trajectory rewrite spaces the refreshes out (5 % of the time), but with no new
+    frame run.json alone is rewritten every refresh_s: a lost port shows while it is lost."""
+    rec, bot = _recording(2.0)
+    session = LiveSession(
+        LiveOracle(bot.world, bot.pose), Mapper(GEOMETRY), tmp_path, cfg=LiveConfig(refresh_s=0.05)
+    )
+    for _ in session.poses(replay_frames(rec, rate=0.0)):
+        pass
+    session.refresh()  # every frame written
+    session._refresh_every = 60.0  # as after a rewrite that took 3 s
+    written = []
+
+    def nothing_comes():  # an idle source: None, then the next poll 0.06 s later
+        for _ in range(6):
+            yield None
+            written.append((tmp_path / "run.json").stat().st_mtime_ns)
+            time.sleep(0.06)
+
+    assert list(session.poses(nothing_comes())) == []
+    assert len(set(written)) >= 4  # rewritten about every 0.05 s, not once a minute
+
+
 def test_in_thread_stops_passes_errors_on_and_bounds_its_backlog():
     def broken():
         yield 1
