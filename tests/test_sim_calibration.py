@@ -140,26 +140,29 @@ def test_the_shipped_office_loads_into_a_world_with_its_furniture_clear_of_the_l
     assert lane_intrusions(office, lane(width, height, args.wall_distance), half_width) == []
 
 
-def test_an_office_file_with_a_bad_key_or_piece_is_refused_naming_it(tmp_path):
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        (
+            "pieces:\n  - {name: desk, material: wood, polygon: [[1, 1], [2, 1], [2, 2]]}\n"
+            "  - {name: bin, material: glass, circle: [2, 2, 0.3]}\n",
+            r"pieces\.1\.material: Input should be 'plaster'",
+        ),
+        (
+            "pieces:\n  - {name: desk, material: wood}\n",
+            "piece 'desk': give either polygon or circle",
+        ),
+        (
+            "pieces:\n  - {name: table, material: wood, circle: [3.9, 2, 0.3]}\n",
+            r"pieces\.0 \('table'\) reaches outside the room",
+        ),
+        ("doors: 2\n", "doors: unknown key"),
+    ],
+)
+def test_an_office_file_with_a_bad_key_or_piece_is_refused_naming_it(tmp_path, text, message):
     path = tmp_path / "office.yaml"
-    path.write_text(
-        "room: [4, 4]\n"
-        "pieces:\n"
-        "  - {name: desk, material: wood, polygon: [[1, 1], [2, 1], [2, 2]]}\n"
-        "  - {name: bin, material: glass, circle: [2, 2, 0.3]}\n"
-    )
-    with pytest.raises(ConfigError, match=r"pieces\.1\.material: Input should be 'plaster'"):
-        load_office(path)
-    path.write_text("room: [4, 4]\npieces:\n  - {name: desk, material: wood}\n")
-    with pytest.raises(ConfigError, match="piece 'desk': give either polygon or circle"):
-        load_office(path)
-    path.write_text(
-        "room: [4, 4]\npieces:\n  - {name: table, material: wood, circle: [3.9, 2, 0.3]}\n"
-    )
-    with pytest.raises(ConfigError, match=r"pieces\.0 \('table'\) reaches outside the room"):
-        load_office(path)
-    path.write_text("room: [4, 4]\ndoors: 2\n")
-    with pytest.raises(ConfigError, match="doors: unknown key"):
+    path.write_text("room: [4, 4]\n" + text)
+    with pytest.raises(ConfigError, match=message):
         load_office(path)
 
 
