@@ -32,13 +32,13 @@ from eval.bench.sim_calibration import (
     BENCH_WEAVE,
     BINS,
     FOLLOWED_SENSOR,
-    LANE_MARGIN,
     OFFICE_FILE,
     Office,
     Opening,
     Piece,
     followed_wall,
     lane,
+    lane_half_width,
     lane_intrusions,
     load_office,
     load_uci,
@@ -136,7 +136,7 @@ def test_the_shipped_office_loads_into_a_world_with_its_furniture_clear_of_the_l
     assert len(world.segments) == len(walls) + sum(len(p.segments()) for p in office.pieces)
     args = bench_parser().parse_args(["real.csv"])  # the bench's default weave
     assert args.weave == BENCH_WEAVE
-    half_width = args.weave + args.ring_radius + LANE_MARGIN
+    half_width = lane_half_width(args)
     assert lane_intrusions(office, lane(width, height, args.wall_distance), half_width) == []
 
 
@@ -378,5 +378,5 @@ def test_an_office_open_on_one_side_has_three_walls_and_its_lane_clear():
     walls = office.wall_segments()
     assert not np.any((walls[:, 1] == 0) & (walls[:, 3] == 0)) and len(walls) == 3
     args = bench_parser().parse_args(["x"])
-    half_width = args.weave + args.ring_radius + LANE_MARGIN
+    half_width = lane_half_width(args)
     assert lane_intrusions(office, lane(width, height, args.wall_distance), half_width) == []

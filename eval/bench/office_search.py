@@ -47,11 +47,12 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from egst_graph.atomic import atomic_write_text
 from egst_graph.sim.world import point_segment_distance, points_in_polygon
 from eval.bench.sim_calibration import (
     BINS,
     CIRCLE_SIDES,
-    LANE_MARGIN,
+    LANE_CORNER,
     OFFICE_MATERIALS,
     SIDES,
     Office,
@@ -59,6 +60,7 @@ from eval.bench.sim_calibration import (
     Piece,
     followed_wall,
     lane,
+    lane_half_width,
     load_uci,
     simulate,
     statistics,
@@ -73,7 +75,6 @@ ACROSS_SENSOR = 3  # faces 90 deg: across the room, away from the followed wall
 ACROSS_FROM = 2.5  # m: its echoes beyond this are the far side of the room
 ACROSS_TOLERANCE = 0.3  # m either side of the measured width
 LAP_TOLERANCE = 0.1  # relative, on the path length
-CORNER = 0.5  # m: sim_calibration.lane's corner radius
 SIZE = (0.3, 1.6)  # m: a piece's extent
 N_PIECES = (3, 8)  # free-standing pieces and units against a wall, besides an open side's row
 SHAPES = ("closed", "doorway", "open-side")
@@ -88,21 +89,26 @@ def vector(st: dict) -> np.ndarray:
     return np.concatenate([[st["no_echo"], st["flicker"]], st["histogram"]])
 
 
+def relative_errors(sim: np.ndarray, real: np.ndarray) -> np.ndarray:
+    """|sim - real| / real of each statistic (``vector``s)."""
+    return np.abs(sim - real) / real
+
+
 def score(sim: np.ndarray, real: np.ndarray) -> float:
     """Worst relative error of ``sim`` against ``real`` (``vector``s): 0 when they are equal."""
-    return float(np.max(np.abs(sim - real) / real))
+    return float(np.max(relative_errors(sim, real)))
 
 
-def rank(sim: np.ndarray, real: np.ndarray, within: float = 0.2) -> tuple[int, int, float]:
-    """Sort key, lower is better: no echo and flicker both within ``within`` (relative) first,
+def rank(sim: np.ndarray, real: np.ndarray, limit: float = 0.2) -> tuple[int, int, float]:
+    """Sort key, lower is better: no echo and flicker both within ``limit`` (relative) first,
     then more range bins within it, then the worst relative error (``score``)."""
-    ok = np.abs(sim - real) / real <= within
+    ok = relative_errors(sim, real) <= limit
     return (int(not ok[:2].all()), -int(ok[2:].sum()), score(sim, real))
 
 
 def within(sim: np.ndarray, real: np.ndarray, limit: float = 0.2) -> int:
     """How many of the 12 statistics are within ``limit`` relative of the real ones."""
-    return int(np.count_nonzero(np.abs(sim - real) / real <= limit))
+    return int(np.count_nonzero(relative_errors(sim, real) <= limit))
 
 
 @dataclass(frozen=True)
@@ -115,7 +121,7 @@ class Bounds:
     def length(self, width: float, path_length: float) -> float:
         """Room length whose lane (``sim_calibration.lane``) is ``path_length`` long."""
         c = self.clearance
-        return path_length / 2 - width + 4 * c + 4 * CORNER - np.pi * CORNER
+        return path_length / 2 - width + 4 * c + 4 * LANE_CORNER - np.pi * LANE_CORNER
 
 
 def bounds(ring: np.ndarray, args: argparse.Namespace) -> Bounds:
@@ -130,7 +136,7 @@ def bounds(ring: np.ndarray, args: argparse.Namespace) -> Bounds:
         width=(across - ACROSS_TOLERANCE, across + ACROSS_TOLERANCE),
         path_length=((1 - LAP_TOLERANCE) * path, (1 + LAP_TOLERANCE) * path),
         clearance=args.wall_distance,
-        half_width=args.weave + args.ring_radius + LANE_MARGIN,
+        half_width=lane_half_width(args),
     )
 
 
@@ -232,8 +238,8 @@ def office(c: Candidate, bounds: Bounds) -> Office | None:
         along = c.width if side in (0, 2) else height
         if (
             v - u > MAX_GAP
-            or u < bounds.clearance + CORNER
-            or v > along - bounds.clearance - CORNER
+            or u < bounds.clearance + LANE_CORNER
+            or v > along - bounds.clearance - LANE_CORNER
         ):
             return None
     specs = c.specs + c.row
@@ -287,7 +293,7 @@ def random_openings(
     """Openings and an open side's row of units for a ``shape`` (``SHAPES``)."""
     if shape == "closed":
         return (), ()
-    inner = bounds.clearance + CORNER  # the lane's straight legs start this far along a side
+    inner = bounds.clearance + LANE_CORNER  # the lane's straight legs start this far along a side
     if shape == "doorway":
         doors = []
         for _ in range(int(rng.integers(1, 3))):
@@ -412,8 +418,8 @@ def dump(o: Office, path: Path, header: str) -> None:
         ],
     }
     body = yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100)
-    path.write_text(
-        "".join(f"# {line}\n".replace("# \n", "#\n") for line in header.splitlines()) + body
+    atomic_write_text(
+        path, "".join(f"# {line}\n".replace("# \n", "#\n") for line in header.splitlines()) + body
     )
 
 
@@ -468,7 +474,7 @@ def main() -> None:
         f"room width {b.width[0]:.2f}-{b.width[1]:.2f} m, lane {b.path_length[0]:.1f}-"
         f"{b.path_length[1]:.1f} m long, lane half-width {b.half_width:.2f} m"
     )
-    best, best_office, best_rank = None, None, (2, 0, np.inf)
+    best, best_office, best_sim, best_rank = None, None, None, (2, 0, np.inf)
     per_shape: dict[str, tuple[int, int, float]] = {}
     columns = (
         TextColumn("{task.description}"),
@@ -483,10 +489,11 @@ def main() -> None:
                 c, o = random_candidate(rng, b, tuple(opts.shapes))
             else:
                 c, o = mutate(rng, best, b)
-            r = rank(evaluate(o, args), real)
+            sim = evaluate(o, args)
+            r = rank(sim, real)
             per_shape[shape(c)] = min(per_shape.get(shape(c), r), r)
             if r < best_rank:
-                best, best_office, best_rank = c, o, r
+                best, best_office, best_sim, best_rank = c, o, sim, r
             stage = "random" if step < opts.trials else "refine"
             progress.update(
                 task,
@@ -499,9 +506,9 @@ def main() -> None:
             f"best {name}: no echo + flicker {'missed' if miss else 'met'}, {-bins} bins within"
             f" 20 %, worst {100 * worst:.0f} %"
         )
-    sim = evaluate(best_office, args)
+    sim = best_sim
     console.print(table(real, {f"best ({opts.duration:g} s)": sim}))
-    worst = STATS[int(np.argmax(np.abs(sim - real) / real))]
+    worst = STATS[int(np.argmax(relative_errors(sim, real)))]
     dump(
         best_office,
         opts.out,

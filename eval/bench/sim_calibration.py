@@ -43,6 +43,7 @@ SIDES = ("bottom", "right", "top", "left")
 BENCH_WEAVE = 0.05  # m: the bench's own weave, the default (period drawn uniform 4-6 s)
 BENCH_WEAVE_PERIOD = (4.0, 6.0)
 LANE_MARGIN = 0.1  # m kept between the robot's ring, at the far end of its weave, and furniture
+LANE_CORNER = 0.5  # m: the radius of the lane's corner turns
 
 
 def load_uci(path: Path) -> np.ndarray:
@@ -166,19 +167,22 @@ def load_office(path: Path) -> Office:
     return build(Office, load_yaml(path), source=str(path))
 
 
+def lane_half_width(args: argparse.Namespace) -> float:
+    """m either side of the wall follower's path kept free of furniture: its weave, its ring's
+    radius and ``LANE_MARGIN``."""
+    return args.weave + args.ring_radius + LANE_MARGIN
+
+
 def lane_intrusions(office: Office, path: np.ndarray, half_width: float) -> list[str]:
     """Pieces nearer than ``half_width`` to the wall follower's ``(P, 2)`` path."""
-    return [
-        f"{p.name} ({point_segment_distance(path, p.segments()).min():.2f} m)"
-        for p in office.pieces
-        if point_segment_distance(path, p.segments()).min() < half_width
-    ]
+    gaps = [(p.name, point_segment_distance(path, p.segments()).min()) for p in office.pieces]
+    return [f"{name} ({gap:.2f} m)" for name, gap in gaps if gap < half_width]
 
 
 def lane(width: float, height: float, clearance: float) -> np.ndarray:
     """``(P, 2)`` points, 1 cm apart, of a rounded rectangle ``clearance`` inside the walls,
     clockwise (wall on the left) from the top-left: the wall follower's set path."""
-    corner = 0.5
+    corner = LANE_CORNER
     x0, y0, x1, y1 = clearance, clearance, width - clearance, height - clearance
     # Clockwise: along the top to the right, down the right side, back along the bottom, up the left.
     legs = [
@@ -294,7 +298,7 @@ def simulate(office: Office, args: argparse.Namespace) -> np.ndarray:
     """(T, 12) simulated readings of the bench's wall follower in ``office`` (``parser``'s options)."""
     width, height = office.room
     loop = lane(width, height, args.wall_distance)
-    half_width = args.weave + args.ring_radius + LANE_MARGIN
+    half_width = lane_half_width(args)
     if blocked := lane_intrusions(office, loop, half_width):
         raise ValueError(
             f"furniture within {half_width:.2f} m of the wall follower's path: {', '.join(blocked)}"
