@@ -98,13 +98,13 @@ class UltrasonicConfig(_Section):
         0.0, ge=0.0, le=1.0, description="chance that a group-mate's echo is heard"
     )
     detection_threshold: float = Field(
-        0.08,
+        0.14,
         gt=0.0,
         le=1.0,
         description="echo amplitude needed to trigger (relative to a mirror on axis at 2 m): a "
-        "plaster wall at normal incidence fades to it at about 6.4 m, just past the A21's 5 m "
-        "datasheet range for a flat target (was 0.05: about 7.4 m); calibrated against the UCI "
-        "ring (README 'Against real ultrasonic data')",
+        "plaster wall at normal incidence fades to it at about 5.2 m, just past the A21's 5 m "
+        "datasheet range for a flat target (0.08 before the near-field law of session 14: 6.4 m); "
+        "calibrated against the UCI ring (README 'Against real ultrasonic data')",
     )
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from egst_graph.config import ConfigError, build
+from egst_graph.sim.sensors.fan import cast_rays
 from eval.bench.office_search import (
     DOORWAY,
     MAX_GAP,
@@ -131,9 +132,11 @@ def test_the_shipped_office_loads_into_a_world_with_its_furniture_clear_of_the_l
     office = load_office(OFFICE_FILE)
     world = office.world()
     width, height = office.room
-    assert np.allclose(world.bounds, [0, 0, width, height])
+    # the room, and behind its doorways their far walls
+    assert np.all(world.bounds[:2] <= 0) and np.all(world.bounds[2:] >= [width, height])
     walls = office.wall_segments()
-    assert len(world.segments) == len(walls) + sum(len(p.segments()) for p in office.pieces)
+    pieces = sum(len(p.segments()) for p in office.pieces)
+    assert len(world.segments) == len(walls) + len(office.far_walls()) + pieces
     args = bench_parser().parse_args(["real.csv"])  # the bench's default weave
     assert args.weave == BENCH_WEAVE
     half_width = lane_half_width(args)
@@ -166,25 +169,24 @@ def test_an_office_file_with_a_bad_key_or_piece_is_refused_naming_it(tmp_path, t
         load_office(path)
 
 
-def test_the_old_hand_built_office_is_1146dc4s_office_6_5_by_5_5():
+def test_the_shipped_office_is_the_searched_one_with_its_two_doorways():
     office = load_office(OFFICE_FILE)
-    assert office.room == (6.5, 5.5) and office.walls == "plaster" and office.openings == []
-    by_name = {p.name: p for p in office.pieces}
-    assert [p.material for p in office.pieces] == [
-        "wood", "wood", "wood", "metal", "plaster", "foam_brick", "wood", "metal"
-    ]  # fmt: skip
-    assert np.allclose(by_name["door"].segments(), [[1.5, 5.5, 2.4, 5.5]])  # one flat panel
-    assert len(by_name["bin"].segments()) == 12 and len(by_name["table"].segments()) == 16
-    assert np.allclose(np.linalg.norm(by_name["bin"].points() - (1.7, 1.7), axis=1), 0.2)
+    assert office.room == (4.594, 4.226) and office.walls == "plaster"
+    assert [(o.side, o.beyond) for o in office.openings] == [("bottom", 3.644), ("left", 1.167)]
+    assert [p.name for p in office.pieces] == ["pilaster-1", "stool", "cabinet", "pilaster-2"]
+    assert [p.material for p in office.pieces] == ["plaster", "wood", "metal", "plaster"]
+    # behind each doorway its far wall, parallel to the side: below the bottom, left of the left
+    bottom, left = office.far_walls()
+    assert np.allclose(bottom[[1, 3]], -3.644) and np.allclose(left[[0, 2]], -1.167)
 
 
-def test_the_old_office_with_the_benchs_default_weave_reproduces_the_old_table():
-    # The bench before d6cb3c3 (1146dc4, office(6.5, 5.5), weave 0.05 m every 4-6 s), seed 0:
-    # no echo 14.2 %, flicker 2.9 %, bins 8.2 32.1 13.0 15.4 10.4 6.8 5.6 3.7 3.0 1.7 %.
+def test_the_benchs_default_reproduces_the_readmes_table():
+    # README "Against real ultrasonic data", session 14 (seed 0, 600 s, the bench's default weave):
+    # no echo 12.2 %, flicker 3.0 %, bins 4.5 36.7 16.8 12.9 9.6 9.4 6.8 2.0 1.3 0.0 %.
     args = bench_parser().parse_args(["real.csv"])
     sim = vector(statistics(simulate(load_office(OFFICE_FILE), args)))
-    old = [14.2, 2.9, 8.2, 32.1, 13.0, 15.4, 10.4, 6.8, 5.6, 3.7, 3.0, 1.7]
-    assert 100 * sim == pytest.approx(old, abs=0.06)
+    table = [12.24, 2.99, 4.52, 36.69, 16.78, 12.86, 9.64, 9.41, 6.82, 1.96, 1.32, 0.0]
+    assert 100 * sim == pytest.approx(table, abs=0.06)
 
 
 def test_an_opening_leaves_a_gap_in_its_wall_where_the_file_says(tmp_path):
@@ -332,15 +334,17 @@ def test_the_search_refuses_overlapping_pieces_and_writes_a_file_the_bench_loads
     assert good is not None
     # a doorway the follower crosses; one too wide, or in a corner's turn, is refused
     height = good.room[1]
-    door = Candidate(4.4, 11.0, (desk, cupboard), ((1, 1.5, 1.5 + MAX_GAP),))  # 5.13 m long
+    door = Candidate(4.4, 11.0, (desk, cupboard), ((1, 1.5, 1.5 + MAX_GAP, None),))  # 5.13 m long
     assert search_office(door, b).openings == [Opening(side="right", span=(1.5, 1.5 + MAX_GAP))]
-    assert search_office(replace(door, openings=((1, 1.5, 1.6 + MAX_GAP),)), b) is None
-    assert search_office(replace(door, openings=((1, 0.5, 1.5),)), b) is None
-    assert search_office(replace(door, openings=((1, 1.5, 1.7),)), b) is None  # a slit, no door
+    assert search_office(replace(door, openings=((1, 1.5, 1.6 + MAX_GAP, None),)), b) is None
+    assert search_office(replace(door, openings=((1, 0.5, 1.5, None),)), b) is None
+    assert (
+        search_office(replace(door, openings=((1, 1.5, 1.7, None),)), b) is None
+    )  # a slit, no door
     in_door = Spec("wall", "wood", (1, 2.0, 0.8, 0.3))  # a cupboard standing in the doorway
     assert search_office(replace(door, specs=(desk, cupboard, in_door)), b) is None
     # the bottom side open: the cupboard covers 1.0-2.2 m, so 0-1 and 2.2-4.4 m are uncovered
-    bottom_open = Candidate(4.4, 10.0, (desk, cupboard), ((0, 0.0, np.inf),))
+    bottom_open = Candidate(4.4, 10.0, (desk, cupboard), ((0, 0.0, np.inf, None),))
     assert uncovered(bottom_open, height) == [(0, 0.0, 1.0), (0, 2.2, 4.4)]
     assert search_office(bottom_open, b) is None  # the follower would turn off at the ends
     row = (Spec("wall", "wood", (0, 0.0, 1.5, 0.3)), Spec("wall", "metal", (0, 2.9, 1.5, 0.3)))
@@ -354,6 +358,19 @@ def test_the_search_refuses_overlapping_pieces_and_writes_a_file_the_bench_loads
 
 
 @pytest.mark.skipif(not UCI_CSV.is_file(), reason=f"{UCI_CSV} (the real ring's data) is absent")
+def test_a_doorway_onto_a_corridor_has_its_far_wall_where_beyond_says():
+    office = build(
+        Office, {"room": [4, 5], "openings": [{"side": "right", "span": [2, 3], "beyond": 1.5}]}
+    )
+    assert np.allclose(office.far_walls(), [[5.5, -1.5, 5.5, 6.5]])  # the side's length, +1.5 m
+    segments = office.world().segments
+    # out through the doorway from the room's middle: the far wall, 2 + 1.5 m away; beside the
+    # doorway: the room's own wall
+    hits = cast_rays(np.array([[2.0, 2.5], [2.0, 1.0]]), np.zeros(2), segments, 10.0)
+    assert hits.distance == pytest.approx([3.5, 2.0])
+    assert len(build(Office, {"room": [4, 5]}).far_walls()) == 0
+
+
 def test_the_benchs_real_weave_is_the_real_rings():
     args = bench_parser().parse_args([str(UCI_CSV), "--real-weave"])
     weave_from(load_uci(UCI_CSV), args)

@@ -21,8 +21,8 @@ Constrained by what the real ring measures (computed from the CSV at run time):
   and ``sim_calibration.LANE_MARGIN`` stays free of furniture.
 
 Room shapes (``--shapes``, ``SHAPES``): ``closed`` (four walls); ``doorway`` (one or two openings
-0.8-2 m wide, onto a larger space whose walls are beyond the ring's range, so nothing echoes
-there; a reactive follower holds its line across a doorway, so each lies on a straight leg of its
+0.8-2 m wide, each onto a corridor whose far wall stands ``BEYOND`` m out, or onto a larger
+space whose walls are beyond the ring's range, so nothing echoes there; a reactive follower holds its line across a doorway, so each lies on a straight leg of its
 lane); ``open-side`` (a whole side open onto an open-plan floor, the lap's fourth side a row of
 units, desks or cabinets, standing along it with gaps of at most ``MAX_GAP``, which the follower
 follows there). Any stretch without wall or unit is at most ``MAX_GAP`` long and off the lane's
@@ -79,6 +79,8 @@ SIZE = (0.3, 1.6)  # m: a piece's extent
 N_PIECES = (3, 8)  # free-standing pieces and units against a wall, besides an open side's row
 SHAPES = ("closed", "doorway", "open-side")
 DOORWAY = (0.8, 2.0)  # m: a single door to a wide double doorway
+BEYOND = (0.5, 4.0)  # m: a doorway's corridor, to its far wall
+OPEN_BEYOND = 1 / 3  # chance that a doorway opens onto a space with nothing in range
 MAX_GAP = DOORWAY[1]  # m: the longest stretch without wall a reactive follower crosses straight
 GAP = 0.05  # m between two pieces
 STATS = ["no echo", "flicker"] + [f"{a:.1f}-{b:.1f} m" for a, b in zip(BINS[:-1], BINS[1:])]
@@ -155,14 +157,14 @@ class Spec:
 
 @dataclass(frozen=True)
 class Candidate:
-    """A room; ``openings``: (side 0-3, from, to) gaps in its walls (``Opening``; ``to`` inf: to
-    the side's end); ``row``: the
+    """A room; ``openings``: (side 0-3, from, to, beyond) gaps in its walls (``Opening``; ``to``
+    inf: to the side's end; ``beyond`` None: nothing in range behind it); ``row``: the
     units (``wall`` specs) standing along an open side, which the follower follows there."""
 
     width: float
     path_length: float
     specs: tuple[Spec, ...]
-    openings: tuple[tuple[int, float, float], ...] = ()
+    openings: tuple[tuple[int, float, float, float | None], ...] = ()
     row: tuple[Spec, ...] = ()
 
 
@@ -189,7 +191,7 @@ def piece(spec: Spec, name: str, width: float, height: float) -> Piece:
 def uncovered(c: Candidate, height: float) -> list[tuple[int, float, float]]:
     """(side, from, to): the stretches of the openings with no unit against that side."""
     out, sides = [], (c.width, height, c.width, height)
-    for side, a, b in c.openings:
+    for side, a, b, _ in c.openings:
         b = min(b, sides[side])
         cover = sorted(
             (s.p[1], s.p[1] + s.p[2])
@@ -230,8 +232,8 @@ def office(c: Candidate, bounds: Bounds) -> Office | None:
         return None
     gaps = uncovered(c, height)
     if not c.row and (  # doorways: each 0.8-2 m wide, no unit standing in one
-        any(not DOORWAY[0] <= b - a <= DOORWAY[1] for _, a, b in c.openings)
-        or sum(v - u for _, u, v in gaps) < sum(b - a for _, a, b in c.openings) - 1e-9
+        any(not DOORWAY[0] <= b - a <= DOORWAY[1] for _, a, b, _ in c.openings)
+        or sum(v - u for _, u, v in gaps) < sum(b - a for _, a, b, _ in c.openings) - 1e-9
     ):
         return None
     for side, u, v in gaps:
@@ -261,8 +263,12 @@ def office(c: Candidate, bounds: Bounds) -> Office | None:
                 return None
     sides = (c.width, height, c.width, height)
     openings = [
-        Opening(side=SIDES[k], span=(round(a, 3), round(min(b, sides[k]), 3)))
-        for k, a, b in c.openings
+        Opening(
+            side=SIDES[k],
+            span=(round(a, 3), round(min(b, sides[k]), 3)),
+            beyond=None if d is None else round(d, 3),
+        )
+        for k, a, b, d in c.openings
     ]
     try:
         return Office(room=(round(c.width, 3), round(height, 3)), openings=openings, pieces=pieces)
@@ -302,7 +308,7 @@ def random_openings(
             w = rng.uniform(*DOORWAY)
             if along - 2 * inner > w:
                 a = rng.uniform(inner, along - inner - w)
-                doors.append((side, float(a), float(a + w)))
+                doors.append((side, float(a), float(a + w), random_beyond(rng)))
         return tuple(doors), ()
     side = int(rng.integers(4))  # open-side: the whole side open, a row of units along it
     along = width if side in (0, 2) else height
@@ -321,7 +327,12 @@ def random_openings(
         row.append(unit(u + gap, length))
         u += gap + length
     row.append(unit(end, last))
-    return ((side, 0.0, np.inf),), tuple(row)  # to the side's end, whatever the room's size
+    return ((side, 0.0, np.inf, None),), tuple(row)  # to the side's end, whatever the room's size
+
+
+def random_beyond(rng: np.random.Generator) -> float | None:
+    """A doorway's corridor depth (``BEYOND``), or None: nothing in range behind it."""
+    return None if rng.random() < OPEN_BEYOND else float(rng.uniform(*BEYOND))
 
 
 def random_candidate(
@@ -373,7 +384,8 @@ def mutate(rng: np.random.Generator, c: Candidate, bounds: Bounds) -> tuple[Cand
         elif move == 3:
             specs[k] = replace(specs[k], material=str(rng.choice(OFFICE_MATERIALS)))
         elif move == 6 and c.openings:  # an opening moved or resized, or a row unit changed
-            side, a, b = c.openings[int(rng.integers(len(c.openings)))]
+            i = int(rng.integers(len(c.openings)))
+            side, a, b, beyond = c.openings[i]
             if c.row:
                 row = list(c.row)
                 j = int(rng.integers(len(row)))
@@ -384,8 +396,14 @@ def mutate(rng: np.random.Generator, c: Candidate, bounds: Bounds) -> tuple[Cand
                 new = replace(c, row=tuple(row))
             else:
                 shift, grow = rng.normal(0, 0.1, 2)
-                others = [o for o in c.openings if o != (side, a, b)]
-                new = replace(c, openings=(*others, (side, a + shift, b + shift + grow)))
+                if rng.random() < 0.3:  # its corridor deeper or shallower, opened or closed
+                    beyond = (
+                        random_beyond(rng)
+                        if beyond is None or rng.random() < 0.2
+                        else float(np.clip(beyond + rng.normal(0, 0.3), *BEYOND))
+                    )
+                others = c.openings[:i] + c.openings[i + 1 :]
+                new = replace(c, openings=(*others, (side, a + shift, b + shift + grow, beyond)))
         elif move == 4 and len(specs) > N_PIECES[0]:
             del specs[k]
         else:
@@ -396,7 +414,11 @@ def mutate(rng: np.random.Generator, c: Candidate, bounds: Bounds) -> tuple[Cand
             else:
                 specs[k] = spec
         new = replace(new, specs=tuple(specs))
-        if N_PIECES[0] <= len(new.specs) <= N_PIECES[1] and (o := office(new, bounds)) is not None:
+        if (
+            new != c
+            and N_PIECES[0] <= len(new.specs) <= N_PIECES[1]
+            and (o := office(new, bounds)) is not None
+        ):
             return new, o
 
 
@@ -408,7 +430,10 @@ def dump(o: Office, path: Path, header: str) -> None:
     data = {
         "room": list(o.room),
         "walls": o.walls,
-        "openings": [{"side": q.side, "span": list(q.span)} for q in o.openings],
+        "openings": [
+            {"side": q.side, "span": list(q.span)} | ({"beyond": q.beyond} if q.beyond else {})
+            for q in o.openings
+        ],
         "pieces": [
             {"name": p.name, "material": p.material}
             | ({"circle": [round(v, 3) for v in p.circle]} if p.circle else {})

@@ -93,12 +93,16 @@ class Piece(_Section):
 
 
 class Opening(_Section):
-    """A gap in one of the room's walls onto a larger space whose walls are beyond the ring's
-    range (nothing there to echo): a doorway, or a whole side open onto an open-plan floor."""
+    """A gap in one of the room's walls: a doorway, or a whole side open onto an open-plan floor.
+    Beyond it lies a corridor whose far wall runs parallel to the side, ``beyond`` m out, or, with
+    none, a larger space whose walls are past the ring's range (nothing there to echo)."""
 
     side: Literal[SIDES]
     span: tuple[float, float] = Field(
         description="from, to, m along the side (bottom / top: x; right / left: y)"
+    )
+    beyond: float | None = Field(
+        None, gt=0.0, description="m from the opening to the far wall of the space behind it"
     )
 
 
@@ -153,8 +157,28 @@ class Office(_Section):
                 start = b
         return np.array(segs, float).reshape(-1, 4)
 
+    def far_walls(self) -> np.ndarray:
+        """``(S, 4)`` the far walls behind the openings that have one (``Opening.beyond``), each
+        as long as its side plus ``beyond`` at both ends; the room's walls hide all but what the
+        opening shows."""
+        width, height = self.room
+        segs = []
+        for o in self.openings:
+            if o.beyond is None:
+                continue
+            d, end = o.beyond, self.side_length(o.side) + o.beyond
+            segs.append(
+                {
+                    "bottom": [-d, -d, end, -d],
+                    "right": [width + d, -d, width + d, end],
+                    "top": [-d, height + d, end, height + d],
+                    "left": [-d, -d, -d, end],
+                }[o.side]
+            )
+        return np.array(segs, float).reshape(-1, 4)
+
     def world(self) -> World:
-        parts = [(self.wall_segments(), self.walls)] + [
+        parts = [(self.wall_segments(), self.walls), (self.far_walls(), self.walls)] + [
             (p.segments(), p.material) for p in self.pieces
         ]
         segs = np.concatenate([seg for seg, _ in parts])

@@ -40,7 +40,7 @@ from egst_graph.sim.world import MATERIALS, World
 
 # Air absorption of 40 kHz sound at room conditions, about 1.3 dB/m (ISO 9613-1), in nepers per metre.
 _ABSORPTION_NP_PER_M = 0.15
-# The receiver saturates up close: amplitudes are relative to a mirror on axis at this range.
+# Amplitudes are relative to a mirror on axis at this range (the detection threshold's unit).
 _REFERENCE_RANGE = 2.0
 # Per-ping log-normal jitter of the detection threshold (supply noise, ringing of the transducer).
 _THRESHOLD_JITTER = 0.15
@@ -241,10 +241,12 @@ def _gain(phi: np.ndarray, half: float, edge_gain: float) -> np.ndarray:
 
 
 def _loss(r: np.ndarray) -> np.ndarray:
-    """Spherical spreading (receiver saturated inside the reference range) and air absorption, out and back."""
-    with np.errstate(divide="ignore"):
-        spreading = np.minimum(1.0, _REFERENCE_RANGE / r)
-    return spreading * np.exp(-2.0 * _ABSORPTION_NP_PER_M * np.maximum(r - _REFERENCE_RANGE, 0.0))
+    """Spherical spreading of a mirror's echo (its image source at twice the range: 1 / r) and air
+    absorption, out and back, relative to the reference range. Nearer echoes are louder: a receiver
+    that saturates still triggers, so near, off-axis and oblique echoes are heard (the real UCI
+    ring hears its followed wall 30 deg off the normal 96-98 % of the time)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (_REFERENCE_RANGE / r) * np.exp(-2.0 * _ABSORPTION_NP_PER_M * (r - _REFERENCE_RANGE))
 
 
 def _crosstalk(
