@@ -480,8 +480,9 @@ def test_robot_speeds_are_drawn_per_recording_and_leave_the_other_draws_alone():
 def test_the_cache_names_of_the_shipped_configs_stay_as_they_were():
     cfg = load_config(Path(__file__).resolve().parents[1] / "configs/train_default.yaml").data
     # ultrasonic calibration and the heat section (issue 14) renamed them, then the robot's
-    # start-up standstill (its recordings keep none: the same data under a new name)
-    names = {"train": "train-3a6b4e321672", "val": "val-86c8c2779fcf", "test": "test-2cc68bafb6e7"}
+    # start-up standstill (its recordings keep none: the same data under a new name), then the
+    # detection threshold of the 1 / r near field (session 14: new data, so a new name)
+    names = {"train": "train-b4629ab35353", "val": "val-4a8dfe343429", "test": "test-fc3ae5384a0b"}
     on = cfg.model_copy(update={"dead_sensor_prob": 0.15})
     for split, name in names.items():
         assert dataset_path(cfg, split).stem == name  # before the option existed

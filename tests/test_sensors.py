@@ -143,18 +143,19 @@ def test_wrong_temperature_compensation_scales_range():
 
 
 def test_readings_of_one_cycle_come_from_different_poses():
-    # Twelve sensors all facing +x at the centre; the robot drives at 0.5 m/s towards a wall at x = 5.
+    # Twelve sensors all facing +x at the centre; the robot drives at 0.5 m/s towards a wall at x = 4
+    # (nearer than 5 m, where a plaster wall's echo starts to fade into the threshold's jitter).
     ring = RingConfig(n_sensors=12, radius=0.0, yaws_deg=(0.0,) * 12)
     cfg = UltrasonicConfig(ring=ring, **QUIET)
     t = np.linspace(0.0, 4.0, 401)
     truth = PoseStream(t, np.stack([0.5 * t, 0 * t, 0 * t], axis=1))
-    stream = ping(world(wall_at_x(5.0)), cfg, truth, seconds=3.0)
+    stream = ping(world(wall_at_x(4.0)), cfg, truth, seconds=3.0)
     assert np.all(np.diff(stream.stamps) >= 0)
     fire, sensor = schedule.firing_schedule(cfg, 0.0, 3.0)
     assert np.allclose(
         np.diff(fire[:12]), 1.0 / (3.0 * 12)
     )  # one slot per sensor, 3 cycles per second
-    expected = 5.0 - 0.5 * fire
+    expected = 4.0 - 0.5 * fire
     order = np.argsort(fire + 2 * expected / ultrasonic.speed_of_sound(20.0), kind="stable")
     assert np.allclose(stream.ranges, expected[order])
     first_cycle = stream.ranges[stream.stamps < 1 / 3.0]
