@@ -25,7 +25,6 @@ from eval.bench.office_search import (
     score,
     shape,
     uncovered,
-    vector,
     within,
 )
 from eval.bench.office_search import office as search_office
@@ -43,6 +42,8 @@ from eval.bench.sim_calibration import (
     lane_intrusions,
     load_office,
     load_uci,
+    scored,
+    signed_errors,
     simulate,
     statistics,
     weave_from,
@@ -184,7 +185,7 @@ def test_the_benchs_default_reproduces_the_readmes_table():
     # README "Against real ultrasonic data", session 14 (seed 0, 600 s, the bench's default weave):
     # no echo 12.2 %, flicker 3.0 %, bins 4.5 36.7 16.8 12.9 9.6 9.4 6.8 2.0 1.3 0.0 %.
     args = bench_parser().parse_args(["real.csv"])
-    sim = vector(statistics(simulate(load_office(OFFICE_FILE), args)))
+    sim = scored(statistics(simulate(load_office(OFFICE_FILE), args)))
     table = [12.24, 2.99, 4.52, 36.69, 16.78, 12.86, 9.64, 9.41, 6.82, 1.96, 1.32, 0.0]
     assert 100 * sim == pytest.approx(table, abs=0.06)
 
@@ -369,6 +370,13 @@ def test_a_doorway_onto_a_corridor_has_its_far_wall_where_beyond_says():
     hits = cast_rays(np.array([[2.0, 2.5], [2.0, 1.0]]), np.zeros(2), segments, 10.0)
     assert hits.distance == pytest.approx([3.5, 2.0])
     assert len(build(Office, {"room": [4, 5]}).far_walls()) == 0
+
+
+def test_scored_statistics_and_their_signed_errors_on_known_numbers():
+    st = {"no_echo": 0.15, "flicker": 0.03, "histogram": np.full(10, 0.085)}
+    assert np.allclose(scored(st), [0.15, 0.03] + [0.085] * 10)
+    real = scored({"no_echo": 0.10, "flicker": 0.04, "histogram": np.full(10, 0.085)})
+    assert np.allclose(signed_errors(scored(st), real), [0.5, -0.25] + [0.0] * 10)
 
 
 def test_the_benchs_real_weave_is_the_real_rings():

@@ -55,6 +55,7 @@ from eval.bench.sim_calibration import (
     LANE_CORNER,
     OFFICE_MATERIALS,
     SIDES,
+    WITHIN,
     Office,
     Opening,
     Piece,
@@ -62,6 +63,8 @@ from eval.bench.sim_calibration import (
     lane,
     lane_half_width,
     load_uci,
+    scored,
+    signed_errors,
     simulate,
     statistics,
     weave_from,
@@ -86,29 +89,24 @@ GAP = 0.05  # m between two pieces
 STATS = ["no echo", "flicker"] + [f"{a:.1f}-{b:.1f} m" for a, b in zip(BINS[:-1], BINS[1:])]
 
 
-def vector(st: dict) -> np.ndarray:
-    """The 12 scored statistics of ``sim_calibration.statistics``: no echo, flicker, 10 bins."""
-    return np.concatenate([[st["no_echo"], st["flicker"]], st["histogram"]])
-
-
 def relative_errors(sim: np.ndarray, real: np.ndarray) -> np.ndarray:
-    """|sim - real| / real of each statistic (``vector``s)."""
-    return np.abs(sim - real) / real
+    """|sim - real| / real of each statistic (``scored``)."""
+    return np.abs(signed_errors(sim, real))
 
 
 def score(sim: np.ndarray, real: np.ndarray) -> float:
-    """Worst relative error of ``sim`` against ``real`` (``vector``s): 0 when they are equal."""
+    """Worst relative error of ``sim`` against ``real`` (``scored``): 0 when they are equal."""
     return float(np.max(relative_errors(sim, real)))
 
 
-def rank(sim: np.ndarray, real: np.ndarray, limit: float = 0.2) -> tuple[int, int, float]:
+def rank(sim: np.ndarray, real: np.ndarray, limit: float = WITHIN) -> tuple[int, int, float]:
     """Sort key, lower is better: no echo and flicker both within ``limit`` (relative) first,
     then more range bins within it, then the worst relative error (``score``)."""
     ok = relative_errors(sim, real) <= limit
     return (int(not ok[:2].all()), -int(ok[2:].sum()), score(sim, real))
 
 
-def within(sim: np.ndarray, real: np.ndarray, limit: float = 0.2) -> int:
+def within(sim: np.ndarray, real: np.ndarray, limit: float = WITHIN) -> int:
     """How many of the 12 statistics are within ``limit`` relative of the real ones."""
     return int(np.count_nonzero(relative_errors(sim, real) <= limit))
 
@@ -423,7 +421,7 @@ def mutate(rng: np.random.Generator, c: Candidate, bounds: Bounds) -> tuple[Cand
 
 
 def evaluate(o: Office, args: argparse.Namespace) -> np.ndarray:
-    return vector(statistics(simulate(o, args)))
+    return scored(statistics(simulate(o, args)))
 
 
 def dump(o: Office, path: Path, header: str) -> None:
@@ -490,7 +488,7 @@ def main() -> None:
     args = bench_parser().parse_args([str(opts.csv), "--duration", str(opts.duration)])
     ring = load_uci(opts.csv)
     weave_from(ring, args)
-    real = vector(statistics(ring))
+    real = scored(statistics(ring))
     b = bounds(ring, args)
     rng = np.random.default_rng(opts.seed)
     refine = opts.trials // 2 if opts.refine is None else opts.refine

@@ -44,6 +44,7 @@ BENCH_WEAVE = 0.05  # m: the bench's own weave, the default (period drawn unifor
 BENCH_WEAVE_PERIOD = (4.0, 6.0)
 LANE_MARGIN = 0.1  # m kept between the robot's ring, at the far end of its weave, and furniture
 LANE_CORNER = 0.5  # m: the radius of the lane's corner turns
+WITHIN = 0.2  # relative: the calibration's target for each scored statistic (issue 14)
 
 
 def load_uci(path: Path) -> np.ndarray:
@@ -278,6 +279,17 @@ def statistics(r: np.ndarray) -> dict[str, np.ndarray | float]:
     }
 
 
+def scored(st: dict) -> np.ndarray:
+    """The 12 statistics the calibration target names (``statistics``'): no echo, flicker, the
+    10 range bins."""
+    return np.concatenate([[st["no_echo"], st["flicker"]], st["histogram"]])
+
+
+def signed_errors(sim: np.ndarray, real: np.ndarray) -> np.ndarray:
+    """(sim - real) / real of each statistic (``scored``)."""
+    return (sim - real) / real
+
+
 def _first_peak(x: np.ndarray, valid: np.ndarray, lo: int, hi: int) -> int:
     """Lag in ``lo..hi`` frames of the first autocorrelation peak of ``x`` (``valid`` frames only)
     within 10 % of the highest there: a periodic signal peaks about as high at every multiple of
@@ -478,6 +490,13 @@ def main() -> None:
     print("|---" * (len(BINS)) + "|")
     for label, st in (("real %", real), ("sim %", sim)):
         print(f"| {label} | " + " | ".join(f"{100 * v:.1f}" for v in st["histogram"]) + " |")
+    errors = signed_errors(scored(sim), scored(real))
+    print("| sim vs real | " + " | ".join(f"{100 * e:+.0f} %" for e in errors[2:]) + " |")
+    print(
+        f"\nWithin {100 * WITHIN:.0f} % of the real ring: {np.count_nonzero(np.abs(errors) <= WITHIN)}"
+        f" of the {len(errors)} scored statistics (no echo {100 * errors[0]:+.0f} %, flicker "
+        f"{100 * errors[1]:+.0f} %, the {len(errors) - 2} range bins)"
+    )
 
 
 if __name__ == "__main__":
