@@ -358,7 +358,6 @@ def test_the_search_refuses_overlapping_pieces_and_writes_a_file_the_bench_loads
     assert load_office(path) == good
 
 
-@pytest.mark.skipif(not UCI_CSV.is_file(), reason=f"{UCI_CSV} (the real ring's data) is absent")
 def test_a_doorway_onto_a_corridor_has_its_far_wall_where_beyond_says():
     office = build(
         Office, {"room": [4, 5], "openings": [{"side": "right", "span": [2, 3], "beyond": 1.5}]}
@@ -379,6 +378,7 @@ def test_scored_statistics_and_their_signed_errors_on_known_numbers():
     assert np.allclose(signed_errors(scored(st), real), [0.5, -0.25] + [0.0] * 10)
 
 
+@pytest.mark.skipif(not UCI_CSV.is_file(), reason=f"{UCI_CSV} (the real ring's data) is absent")
 def test_the_benchs_real_weave_is_the_real_rings():
     args = bench_parser().parse_args([str(UCI_CSV), "--real-weave"])
     weave_from(load_uci(UCI_CSV), args)
