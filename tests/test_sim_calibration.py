@@ -25,7 +25,6 @@ from eval.bench.office_search import (
     score,
     shape,
     uncovered,
-    within,
 )
 from eval.bench.office_search import office as search_office
 from eval.bench.sim_calibration import (
@@ -47,6 +46,7 @@ from eval.bench.sim_calibration import (
     simulate,
     statistics,
     weave_from,
+    within,
 )
 from eval.bench.sim_calibration import parser as bench_parser
 

@@ -22,8 +22,8 @@ Constrained by what the real ring measures (computed from the CSV at run time):
 
 Room shapes (``--shapes``, ``SHAPES``): ``closed`` (four walls); ``doorway`` (one or two openings
 0.8-2 m wide, each onto a corridor whose far wall stands ``BEYOND`` m out, or onto a larger
-space whose walls are beyond the ring's range, so nothing echoes there; a reactive follower holds its line across a doorway, so each lies on a straight leg of its
-lane); ``open-side`` (a whole side open onto an open-plan floor, the lap's fourth side a row of
+space whose walls are beyond the ring's range, so nothing echoes there; a reactive follower holds
+its line across a doorway, so each lies on a straight leg of its lane); ``open-side`` (a whole side open onto an open-plan floor, the lap's fourth side a row of
 units, desks or cabinets, standing along it with gaps of at most ``MAX_GAP``, which the follower
 follows there). Any stretch without wall or unit is at most ``MAX_GAP`` long and off the lane's
 corner turns.
@@ -63,12 +63,13 @@ from eval.bench.sim_calibration import (
     lane,
     lane_half_width,
     load_uci,
+    relative_errors,
     scored,
-    signed_errors,
     simulate,
     statistics,
     weave_from,
     weave_label,
+    within,
 )
 from eval.bench.sim_calibration import (
     parser as bench_parser,
@@ -89,11 +90,6 @@ GAP = 0.05  # m between two pieces
 STATS = ["no echo", "flicker"] + [f"{a:.1f}-{b:.1f} m" for a, b in zip(BINS[:-1], BINS[1:])]
 
 
-def relative_errors(sim: np.ndarray, real: np.ndarray) -> np.ndarray:
-    """|sim - real| / real of each statistic (``scored``)."""
-    return np.abs(signed_errors(sim, real))
-
-
 def score(sim: np.ndarray, real: np.ndarray) -> float:
     """Worst relative error of ``sim`` against ``real`` (``scored``): 0 when they are equal."""
     return float(np.max(relative_errors(sim, real)))
@@ -104,11 +100,6 @@ def rank(sim: np.ndarray, real: np.ndarray, limit: float = WITHIN) -> tuple[int,
     then more range bins within it, then the worst relative error (``score``)."""
     ok = relative_errors(sim, real) <= limit
     return (int(not ok[:2].all()), -int(ok[2:].sum()), score(sim, real))
-
-
-def within(sim: np.ndarray, real: np.ndarray, limit: float = WITHIN) -> int:
-    """How many of the 12 statistics are within ``limit`` relative of the real ones."""
-    return int(np.count_nonzero(relative_errors(sim, real) <= limit))
 
 
 @dataclass(frozen=True)
@@ -429,7 +420,8 @@ def dump(o: Office, path: Path, header: str) -> None:
         "room": list(o.room),
         "walls": o.walls,
         "openings": [
-            {"side": q.side, "span": list(q.span)} | ({"beyond": q.beyond} if q.beyond else {})
+            {"side": q.side, "span": list(q.span)}
+            | ({"beyond": q.beyond} if q.beyond is not None else {})
             for q in o.openings
         ],
         "pieces": [
@@ -527,11 +519,10 @@ def main() -> None:
     for name, (miss, bins, worst) in sorted(per_shape.items()):
         console.print(
             f"best {name}: no echo + flicker {'missed' if miss else 'met'}, {-bins} bins within"
-            f" 20 %, worst {100 * worst:.0f} %"
+            f" {100 * WITHIN:.0f} %, worst {100 * worst:.0f} %"
         )
-    sim = best_sim
-    console.print(table(real, {f"best ({opts.duration:g} s)": sim}))
-    worst = STATS[int(np.argmax(relative_errors(sim, real)))]
+    console.print(table(real, {f"best ({opts.duration:g} s)": best_sim}))
+    worst = STATS[int(np.argmax(relative_errors(best_sim, real)))]
     dump(
         best_office,
         opts.out,
@@ -539,7 +530,7 @@ def main() -> None:
         f"  python -m eval.bench.office_search {opts.csv} --out {opts.out} --trials {opts.trials}"
         f" --refine {refine} --seed {opts.seed} --duration {opts.duration:g}"
         f" --shapes {' '.join(opts.shapes)}\n"
-        f"Bench: {weave_label(args)}, seed {args.seed}. Within 20 %: {within(sim, real)} of 12"
+        f"Bench: {weave_label(args)}, seed {args.seed}. Within {100 * WITHIN:.0f} %: {within(best_sim, real)} of 12"
         f" (no echo + flicker {'missed' if best_rank[0] else 'met'}, {-best_rank[1]} bins);"
         f" worst {100 * best_rank[2]:.0f} %, at {worst}.\n",
     )

@@ -290,6 +290,16 @@ def signed_errors(sim: np.ndarray, real: np.ndarray) -> np.ndarray:
     return (sim - real) / real
 
 
+def relative_errors(sim: np.ndarray, real: np.ndarray) -> np.ndarray:
+    """|sim - real| / real of each statistic (``scored``)."""
+    return np.abs(signed_errors(sim, real))
+
+
+def within(sim: np.ndarray, real: np.ndarray, limit: float = WITHIN) -> int:
+    """How many of the 12 statistics are within ``limit`` relative of the real ones."""
+    return int(np.count_nonzero(relative_errors(sim, real) <= limit))
+
+
 def _first_peak(x: np.ndarray, valid: np.ndarray, lo: int, hi: int) -> int:
     """Lag in ``lo..hi`` frames of the first autocorrelation peak of ``x`` (``valid`` frames only)
     within 10 % of the highest there: a periodic signal peaks about as high at every multiple of
@@ -490,10 +500,11 @@ def main() -> None:
     print("|---" * (len(BINS)) + "|")
     for label, st in (("real %", real), ("sim %", sim)):
         print(f"| {label} | " + " | ".join(f"{100 * v:.1f}" for v in st["histogram"]) + " |")
-    errors = signed_errors(scored(sim), scored(real))
+    sim_scored, real_scored = scored(sim), scored(real)
+    errors = signed_errors(sim_scored, real_scored)
     print("| sim vs real | " + " | ".join(f"{100 * e:+.0f} %" for e in errors[2:]) + " |")
     print(
-        f"\nWithin {100 * WITHIN:.0f} % of the real ring: {np.count_nonzero(np.abs(errors) <= WITHIN)}"
+        f"\nWithin {100 * WITHIN:.0f} % of the real ring: {within(sim_scored, real_scored)}"
         f" of the {len(errors)} scored statistics (no echo {100 * errors[0]:+.0f} %, flicker "
         f"{100 * errors[1]:+.0f} %, the {len(errors) - 2} range bins)"
     )

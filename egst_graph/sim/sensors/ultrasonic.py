@@ -245,7 +245,7 @@ def _loss(r: np.ndarray) -> np.ndarray:
     absorption, out and back, relative to the reference range. Nearer echoes are louder: a receiver
     that saturates still triggers, so near, off-axis and oblique echoes are heard (the real UCI
     ring hears its followed wall 30 deg off the normal 96-98 % of the time)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore"):
         return (_REFERENCE_RANGE / r) * np.exp(-2.0 * _ABSORPTION_NP_PER_M * (r - _REFERENCE_RANGE))
 
 
