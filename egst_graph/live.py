@@ -69,8 +69,8 @@ class LiveConfig(_Section):
         2.0,
         gt=0.0,
         le=3600.0,
-        description="period of the output refresh in --out DIR "
-        "(longer once a refresh takes over 5 % of it)",
+        description="period of the output refresh in --out DIR (run.json always; the "
+        "trajectory and map less often once writing them takes over 5 % of it)",
     )
     status_s: float = Field(1.0, gt=0.0, le=60.0, description="period of the status line")
     latency_window: int = Field(
@@ -326,7 +326,7 @@ class LiveSession:
         self.timer = StageTimer()
         self._kept: list[tuple[FrontendStep, Any]] | None = [] if cfg.egst_bag else None
         self._t_start = time.time()
-        self._last_refresh = self._last_status = time.perf_counter()
+        self._last_refresh = self._last_json = self._last_status = time.perf_counter()
         self._refresh_every = cfg.refresh_s
         self._refreshed_frames = 0
         self._status_open = False  # a status line shown in place, not yet ended
@@ -371,13 +371,16 @@ class LiveSession:
 
     def _housekeeping(self, status: bool) -> None:
         now = time.perf_counter()
-        # with no new frame a refresh is run.json alone: cheap, and then most worth reading
-        idle = len(self.stamps) == self._refreshed_frames
-        if now - self._last_refresh >= (self.cfg.refresh_s if idle else self._refresh_every):
+        new_frames = len(self.stamps) > self._refreshed_frames
+        if new_frames and now - self._last_refresh >= self._refresh_every:
             self.refresh()
-            self._last_refresh = time.perf_counter()
-            if not idle:  # rewriting a long trajectory takes a while: <= 5 % of the time
-                self._refresh_every = max(self.cfg.refresh_s, 20.0 * (self._last_refresh - now))
+            self._last_refresh = self._last_json = time.perf_counter()
+            # rewriting a long trajectory takes a while: <= 5 % of the time
+            self._refresh_every = max(self.cfg.refresh_s, 20.0 * (self._last_refresh - now))
+        elif now - self._last_json >= self.cfg.refresh_s:
+            # run.json alone is cheap, and most worth reading while the rest waits (a lost port)
+            write_run_json(self.out_dir / RUN_JSON, self.summary())
+            self._last_json = time.perf_counter()
         if status and now - self._last_status >= self.cfg.status_s:
             self._print_status()
             self._last_status = now

@@ -281,6 +281,34 @@ def test_a_lost_port_shows_on_the_status_line_and_in_run_json_while_no_frame_com
     assert summary["errors"]["disconnects"] >= 1 and summary["errors"]["reconnects"] >= 1
 
 
+def test_run_json_stays_fresh_while_a_slow_map_refresh_waits(tmp_path, monkeypatch):
+    rec, bot = _recording(2.0)
+    errors = {"lost_ports": []}
+    session = LiveSession(
+        LiveOracle(bot.world, bot.pose),
+        Mapper(GEOMETRY),
+        tmp_path,
+        LiveConfig(refresh_s=0.01),
+        errors=lambda: errors,
+    )
+    save = session.mapper.grid.save
+    monkeypatch.setattr(session.mapper.grid, "save", lambda d: (time.sleep(0.1), save(d)))
+
+    def frames():  # the first refresh takes 0.1 s, so the map waits 2 s for the next
+        replay = replay_frames(rec, rate=0.0)
+        time.sleep(0.02)
+        yield next(replay)
+        yield next(replay)
+        errors["lost_ports"] = ["/dev/ttyUSB0"]
+        time.sleep(0.02)
+        yield None
+
+    assert len(list(session.poses(frames()))) == 2
+    run_json = json.loads((tmp_path / "run.json").read_text())
+    assert run_json["status"] == "running" and run_json["errors"]["lost_ports"] == ["/dev/ttyUSB0"]
+    assert run_json["frames"] == 2 and len(read_tum(tmp_path / "trajectory.tum")[0]) == 1
+
+
 def test_in_thread_says_when_nothing_comes():
     def slow():
         yield 1
