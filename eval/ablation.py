@@ -638,22 +638,25 @@ def score(est: Estimate, case: Case) -> Scored:
 # The table
 
 
+def _held_out(seeds: list[dict] | None) -> str:
+    """What the header says of the model's training seeds (``FrontEnds.training_seeds``)."""
+    if seeds is None:
+        return "the model's training seeds are unknown (its model.json has no data config)"
+    return "; ".join(
+        f"the model trained on seeds {s['train'][0]}..{s['train'][1]} and calibrated on "
+        f"{s['val'][0]}..{s['val'][1]} of {', '.join(s['worlds'])}"
+        for s in seeds
+    ) + (", none of these" if len(seeds) == 1 else " (its stages), none of these")
+
+
 def header_text(cfg: AblationConfig, frontends: FrontEnds, config_source: str) -> str:
     front = frontends.description
     recs = ", ".join(r.describe() for r in cfg.recordings)
-    seeds = front.get("training_seeds")
     if frontends.path is None:
         model, held_out = front["kind"], "no model involved"
-    elif seeds is None:
-        model = f"{front['kind']} `{front['file']}` (sha256 {front['sha256'][:12]})"
-        held_out = "the model's training seeds are unknown (its model.json has no data config)"
     else:
         model = f"{front['kind']} `{front['file']}` (sha256 {front['sha256'][:12]})"
-        held_out = "; ".join(
-            f"the model trained on seeds {s['train'][0]}..{s['train'][1]} and calibrated on "
-            f"{s['val'][0]}..{s['val'][1]} of {', '.join(s['worlds'])}"
-            for s in seeds
-        ) + (", none of these" if len(seeds) == 1 else " (its stages), none of these")
+        held_out = _held_out(front.get("training_seeds"))
     back = f"`{cfg.mapper}`" if cfg.mapper else "built-in defaults (backend.mapper.MapperConfig)"
     lines = [
         f"# Ablation: {len(cfg.recordings)} recording(s)",
