@@ -321,6 +321,17 @@ def test_random_offices_are_plausible_and_clear_of_the_lane():
         assert mutated is not None and c2 != c
 
 
+def test_the_search_checks_the_lane_of_the_room_it_writes():
+    # a 4.4004 m room is written as 4.400 m: its lane's right leg moves 0.4 mm towards a box whose
+    # right edge stands at x = 2.920, 0.5804 m from the unrounded leg and 0.5800 m from the written
+    b = replace(_bounds(), half_width=0.5802)
+    box = Spec("box", "wood", (2.62, 2.1, 0.6, 0.6, 0.0))
+    c = Candidate(4.4004, 10.0, (box,))
+    assert search_office(c, b) is None  # the bench would refuse it, in the middle of a search
+    o = search_office(replace(c, width=4.4), replace(b, half_width=0.5798))
+    assert lane_intrusions(o, lane(*o.room, b.clearance), 0.5798) == []
+
+
 def test_the_search_refuses_overlapping_pieces_and_writes_a_file_the_bench_loads(tmp_path):
     b = _bounds()
     desk = Spec("box", "wood", (2.2, 2.3, 1.0, 0.6, 0.0))

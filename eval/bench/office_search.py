@@ -17,8 +17,9 @@ Constrained by what the real ring measures (computed from the CSV at run time):
   2.5 m); that plus the ring radius and the centre-to-wall distance, +-``ACROSS_TOLERANCE``;
 - the room's length: the lap. The bench drives its set path at ``--speed``, so a real lap of
   ``followed_wall``'s lap_s gives the path's length, +-``LAP_TOLERANCE``, and the length follows;
-- the lane: the wall follower's path plus its weave (the bench's: 0.05 m by default), the ring radius
-  and ``sim_calibration.LANE_MARGIN`` stays free of furniture.
+- the lane: the wall follower's path plus its weave (the bench's: 0.05 m by default; the real
+  robot's, about 0.21 m, with ``--real-weave``), the ring radius and
+  ``sim_calibration.LANE_MARGIN`` stays free of furniture.
 
 Room shapes (``--shapes``, ``SHAPES``): ``closed`` (four walls); ``doorway`` (one or two openings
 0.8-2 m wide, each onto a corridor whose far wall stands ``BEYOND`` m out, or onto a larger
@@ -216,7 +217,8 @@ def office(c: Candidate, bounds: Bounds) -> Office | None:
     """The candidate's office, or None where it is not one (outside the room, in the lane,
     overlapping, or with a stretch without wall the follower could not cross straight: longer than
     ``MAX_GAP`` or reaching into a corner's turn)."""
-    height = bounds.length(c.width, c.path_length)
+    # the office's room as written (mm), so the bench's lane check sees the lane checked here
+    width, height = round(c.width, 3), round(bounds.length(c.width, c.path_length), 3)
     if not all(fits(s) for s in c.specs + c.row):
         return None
     gaps = uncovered(c, height)
@@ -226,7 +228,7 @@ def office(c: Candidate, bounds: Bounds) -> Office | None:
     ):
         return None
     for side, u, v in gaps:
-        along = c.width if side in (0, 2) else height
+        along = width if side in (0, 2) else height
         if (
             v - u > MAX_GAP
             or u < bounds.clearance + LANE_CORNER
@@ -234,11 +236,11 @@ def office(c: Candidate, bounds: Bounds) -> Office | None:
         ):
             return None
     specs = c.specs + c.row
-    pieces = [piece(s, f"{s.kind}-{k + 1}", c.width, height) for k, s in enumerate(specs)]
+    pieces = [piece(s, f"{s.kind}-{k + 1}", width, height) for k, s in enumerate(specs)]
     pts = [p.points() for p in pieces]
-    if any(np.any(q < 0) or np.any(q > (c.width + 1e-9, height + 1e-9)) for q in pts):
+    if any(np.any(q < 0) or np.any(q > (width + 1e-9, height + 1e-9)) for q in pts):
         return None
-    path = lane(c.width, height, bounds.clearance)
+    path = lane(width, height, bounds.clearance)
     segs = [p.segments() for p in pieces]
     if any(point_segment_distance(path, s).min() < bounds.half_width for s in segs):
         return None
@@ -250,7 +252,7 @@ def office(c: Candidate, bounds: Bounds) -> Office | None:
                 or points_in_polygon(pts[j][:1], pts[i])[0]
             ):
                 return None
-    sides = (c.width, height, c.width, height)
+    sides = (width, height, width, height)
     openings = [
         Opening(
             side=SIDES[k],
@@ -260,7 +262,7 @@ def office(c: Candidate, bounds: Bounds) -> Office | None:
         for k, a, b, d in c.openings
     ]
     try:
-        return Office(room=(round(c.width, 3), round(height, 3)), openings=openings, pieces=pieces)
+        return Office(room=(width, height), openings=openings, pieces=pieces)
     except ValueError:  # an opening off its side
         return None
 
@@ -476,8 +478,15 @@ def main() -> None:
     ap.add_argument(
         "--duration", type=float, default=300.0, help="simulated s per candidate (3 real laps)"
     )
+    ap.add_argument(
+        "--real-weave",
+        action="store_true",
+        help="the wall follower weaves as the real one does (the bench's --real-weave; its "
+        "wider lane keeps furniture farther from the path)",
+    )
     opts = ap.parse_args()
-    args = bench_parser().parse_args([str(opts.csv), "--duration", str(opts.duration)])
+    weave = ["--real-weave"] if opts.real_weave else []
+    args = bench_parser().parse_args([str(opts.csv), "--duration", str(opts.duration), *weave])
     ring = load_uci(opts.csv)
     weave_from(ring, args)
     real = scored(statistics(ring))
@@ -529,7 +538,7 @@ def main() -> None:
         f"An office for eval.bench.sim_calibration, found by\n"
         f"  python -m eval.bench.office_search {opts.csv} --out {opts.out} --trials {opts.trials}"
         f" --refine {refine} --seed {opts.seed} --duration {opts.duration:g}"
-        f" --shapes {' '.join(opts.shapes)}\n"
+        f" --shapes {' '.join(opts.shapes)}{' --real-weave' if opts.real_weave else ''}\n"
         f"Bench: {weave_label(args)}, seed {args.seed}. Within {100 * WITHIN:.0f} %: {within(best_sim, real)} of 12"
         f" (no echo + flicker {'missed' if best_rank[0] else 'met'}, {-best_rank[1]} bins);"
         f" worst {100 * best_rank[2]:.0f} %, at {worst}.\n",
