@@ -4,9 +4,9 @@
 # init: lines name the model shipped when they were written); the data cache is the run folder's,
 # so a run from scratch generates its data. Stage 6 of the model card (egst calibrate: the yaw gain
 # and temperature on stage 5's weights) is the calibration that now ends every training run, so
-# stage 5's run here is stages 5 and 6. Stages 8 and 11-13 were tried and not kept (11-13:
+# stage 5's run here is stages 5 and 6. Stages 8 and 11-14 were tried and not kept (11-14:
 # configs/train_law*.yaml, appended as law-ft from more-seq and law-seq from law-ft; 13 is law-seq
-# from more-seq, with set: {batch_size: 4} on 2 processes). The shipped
+# from more-seq with set: {batch_size: 4} on 2 processes, 14 the same with lr: 0.00003). The shipped
 # stages ran on the simulator before session 14's near field; from scratch they run on today's.
 stages:
   - {name: default, train: configs/train_default.yaml}                        # 1: both networks

@@ -1,7 +1,7 @@
 # Stage 12, tried in session 14 and not kept (with stage 11, configs/train_law.yaml): stage 10's
 # recipe (the pose head along sequences of 15 frames, its own motions fed back) on stage 11's model
-# and data. Stage 13, tried in session 15 and not kept either: the same from stage 10 (init: default),
-# batch_size 4 on each of 2 processes (README, model card).
+# and data. Stages 13 and 14, tried in session 15 and not kept either: the same from stage 10 (init:
+# default), batch_size 4 on each of 2 processes, and stage 14 at lr 3e-5 (README, model card).
 #   .venv/bin/egst train --config configs/train_law_sequence.yaml --out runs/law-seq
 seed: 12
 epochs: 2
