@@ -66,6 +66,7 @@ from eval.bench.sim_calibration import (
     load_uci,
     relative_errors,
     scored,
+    signed_errors,
     simulate,
     statistics,
     weave_from,
@@ -446,14 +447,12 @@ def table(real: np.ndarray, sims: dict[str, np.ndarray]) -> Table:
     t.add_column("real", justify="right")
     for name in sims:
         t.add_column(name, justify="right")
+    errors = {name: signed_errors(s, real) for name, s in sims.items()}
     for i, label in enumerate(STATS):
         t.add_row(
             label,
             f"{100 * real[i]:.1f}",
-            *(
-                f"{100 * s[i]:.1f} ({100 * (s[i] - real[i]) / real[i]:+.0f} %)"
-                for s in sims.values()
-            ),
+            *(f"{100 * s[i]:.1f} ({100 * errors[name][i]:+.0f} %)" for name, s in sims.items()),
         )
     t.add_row("score (worst)", "", *(f"{100 * score(s, real):.0f} %" for s in sims.values()))
     return t
