@@ -218,8 +218,9 @@ def office(c: Candidate, bounds: Bounds) -> Office | None:
     """The candidate's office, or None where it is not one (outside the room, in the lane,
     overlapping, or with a stretch without wall the follower could not cross straight: longer than
     ``MAX_GAP`` or reaching into a corner's turn)."""
-    # the office's room as written (mm), so the bench's lane check sees the lane checked here
-    width, height = round(c.width, 3), round(bounds.length(c.width, c.path_length), 3)
+    # the room as the office writes it (mm): every check here, and the bench's, sees the same one
+    height = round(bounds.length(c.width, c.path_length), 3)
+    c = replace(c, width=round(c.width, 3))
     if not all(fits(s) for s in c.specs + c.row):
         return None
     gaps = uncovered(c, height)
@@ -229,7 +230,7 @@ def office(c: Candidate, bounds: Bounds) -> Office | None:
     ):
         return None
     for side, u, v in gaps:
-        along = width if side in (0, 2) else height
+        along = c.width if side in (0, 2) else height
         if (
             v - u > MAX_GAP
             or u < bounds.clearance + LANE_CORNER
@@ -237,11 +238,11 @@ def office(c: Candidate, bounds: Bounds) -> Office | None:
         ):
             return None
     specs = c.specs + c.row
-    pieces = [piece(s, f"{s.kind}-{k + 1}", width, height) for k, s in enumerate(specs)]
+    pieces = [piece(s, f"{s.kind}-{k + 1}", c.width, height) for k, s in enumerate(specs)]
     pts = [p.points() for p in pieces]
-    if any(np.any(q < 0) or np.any(q > (width + 1e-9, height + 1e-9)) for q in pts):
+    if any(np.any(q < 0) or np.any(q > (c.width + 1e-9, height + 1e-9)) for q in pts):
         return None
-    path = lane(width, height, bounds.clearance)
+    path = lane(c.width, height, bounds.clearance)
     segs = [p.segments() for p in pieces]
     if any(point_segment_distance(path, s).min() < bounds.half_width for s in segs):
         return None
@@ -253,7 +254,7 @@ def office(c: Candidate, bounds: Bounds) -> Office | None:
                 or points_in_polygon(pts[j][:1], pts[i])[0]
             ):
                 return None
-    sides = (width, height, width, height)
+    sides = (c.width, height, c.width, height)
     openings = [
         Opening(
             side=SIDES[k],
@@ -263,7 +264,7 @@ def office(c: Candidate, bounds: Bounds) -> Office | None:
         for k, a, b, d in c.openings
     ]
     try:
-        return Office(room=(width, height), openings=openings, pieces=pieces)
+        return Office(room=(c.width, height), openings=openings, pieces=pieces)
     except ValueError:  # an opening off its side
         return None
 
