@@ -42,6 +42,7 @@ from eval.bench.sim_calibration import (
     load_office,
     load_uci,
     scored,
+    sector_histograms,
     signed_errors,
     simulate,
     statistics,
@@ -68,6 +69,22 @@ def test_statistics_on_known_readings():
     expected = np.zeros(len(BINS) - 1)
     expected[[0, 1, 2, 9]] = [1, 2, 3, 1]
     assert np.allclose(st["histogram"], expected / 7)
+
+
+def test_sector_histograms_split_the_histogram_by_quarter_of_the_ring():
+    # Two frames of a 12-sensor ring: frame 0 hears the wall side (270 deg) at 0.6 m and the front
+    # at 1.2 m; frame 1 hears the front too close, the back (180 deg) at 4.9 m; the rest is silent.
+    r = np.full((2, 12), INF)
+    r[0, 9], r[0, 0] = 0.6, 1.2
+    r[1, 0], r[1, 6] = -INF, 4.9
+    h = sector_histograms(r)
+    assert h.shape == (4, len(BINS) - 1)
+    expected = np.zeros_like(h)
+    expected[0, [0, 2]] = 1  # front: too close (lowest bin), 1.2 m
+    expected[2, 9] = 1  # back: 4.9 m
+    expected[3, 1] = 1  # wall side: 0.6 m
+    assert np.allclose(h, expected / 4)
+    assert np.allclose(h.sum(axis=0), statistics(r)["histogram"])
 
 
 def test_load_uci_keeps_every_second_sensor_and_reads_5_m_as_no_echo(tmp_path):

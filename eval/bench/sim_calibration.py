@@ -10,7 +10,8 @@ as the real one does with ``--real-weave``; the ring read at the data's rate) an
 side, the statistics a robotics engineer would compare: no-echo rate overall and per sensor direction,
 the range distribution of the echoes (deciles and a binned histogram), frame-to-frame jitter
 (median |difference| of consecutive readings of a sensor, both echoes) and the flicker rate
-(an echo followed by none), and how each wall follower moved, read off its followed-wall sensor
+(an echo followed by none), where the echoes come from (the range bins by quarter of the ring:
+front, open side, back, wall side), and how each wall follower moved, read off its followed-wall sensor
 (distance to the wall, weave, lap: ``followed_wall``). Every real number is computed from the CSV
 at run time.
 """
@@ -35,6 +36,12 @@ UCI_SENSORS = 24
 UCI_NO_ECHO = 5.0  # the data set's "no echo" reading (its README)
 BINS = np.arange(0.0, 5.01, 0.5)
 FOLLOWED_SENSOR = 9  # faces 270 deg clockwise: the left, where the followed wall is
+RING_SECTORS = {  # the 12 sensors (30 deg apart, clockwise from the front) in four quarters
+    "front": (11, 0, 1),
+    "open side": (2, 3, 4),
+    "back": (5, 6, 7),
+    "wall side": (8, 9, 10),
+}
 NEAR_WALL = 1.0  # m: echoes of the followed-wall sensor nearer than this are the wall itself
 OFFICE_FILE = Path(__file__).resolve().parents[2] / "configs" / "uci_office.yaml"
 OFFICE_MATERIALS = ("plaster", "foam_brick", "wood", "metal")  # an office's (world.MATERIALS)
@@ -279,6 +286,20 @@ def statistics(r: np.ndarray) -> dict[str, np.ndarray | float]:
     }
 
 
+def sector_histograms(r: np.ndarray) -> np.ndarray:
+    """(4, bins): the echoes of each quarter of a (T, 12) ring (``RING_SECTORS``) by range bin, over
+    all the ring's echoes, so the four rows add up to ``statistics``' histogram."""
+    echo = ~np.isposinf(r) & ~np.isnan(r)
+    ranges = np.clip(np.where(np.isneginf(r), 0.0, r), 0.0, BINS[-1] - 1e-9)
+    total = max(1, int(echo.sum()))
+    return np.stack(
+        [
+            np.histogram(ranges[:, k][echo[:, k]], BINS)[0] / total
+            for k in map(list, RING_SECTORS.values())
+        ]
+    )
+
+
 def scored(st: dict) -> np.ndarray:
     """The 12 statistics the calibration target names (``statistics``'): no echo, flicker, the
     10 range bins."""
@@ -492,17 +513,25 @@ def main() -> None:
         for label, st in (("real", real), ("sim", sim)):
             print(f"| {name}, {label} | " + " | ".join(f"{scale * v:.1f}" for v in st[key]) + " |")
     print()
-    print(
-        "| range bin, m | "
-        + " | ".join(f"{a:.1f}-{b:.1f}" for a, b in zip(BINS[:-1], BINS[1:]))
-        + " |"
-    )
+    bins = " | ".join(f"{a:.1f}-{b:.1f}" for a, b in zip(BINS[:-1], BINS[1:]))
+    print(f"| range bin, m | {bins} |")
     print("|---" * (len(BINS)) + "|")
     for label, st in (("real %", real), ("sim %", sim)):
         print(f"| {label} | " + " | ".join(f"{100 * v:.1f}" for v in st["histogram"]) + " |")
     sim_scored, real_scored = scored(sim), scored(real)
     errors = signed_errors(sim_scored, real_scored)
     print("| sim vs real | " + " | ".join(f"{100 * e:+.0f} %" for e in errors[2:]) + " |")
+    print()
+    print("Where the echoes come from (each quarter of the ring's share of all echoes, %):")
+    print()
+    sectors = [sector_histograms(x) for x in (ring, sim_ring)]
+    print(f"| quarter of the ring | {bins} |")
+    print("|---" * (len(BINS)) + "|")
+    for k, (name, sensors) in enumerate(RING_SECTORS.items()):
+        facing = ", ".join(str(30 * i) for i in sensors)
+        for label, h in (("real", sectors[0]), ("sim", sectors[1])):
+            row = " | ".join(f"{100 * v:.1f}" for v in h[k])
+            print(f"| {name} ({facing} deg), {label} | {row} |")
     print(
         f"\nWithin {100 * WITHIN:.0f} % of the real ring: {within(sim_scored, real_scored)}"
         f" of the {len(errors)} scored statistics (no echo {100 * errors[0]:+.0f} %, flicker "
