@@ -35,6 +35,7 @@ from eval.bench.sim_calibration import (
     Office,
     Opening,
     Piece,
+    approach_speed,
     followed_wall,
     lane,
     lane_half_width,
@@ -120,6 +121,20 @@ def test_followed_wall_reads_distance_weave_and_lap_off_the_wall_side_sensor():
     assert st["weave_amplitude"] == pytest.approx(0.2, abs=1e-3)
     assert st["weave_period_s"] == pytest.approx(20.0)
     assert followed_wall(_ring(lap), rate, ring_radius=0.27)["lap_s"] == pytest.approx(100.0)
+
+
+def test_approach_speed_is_the_median_of_the_front_sensors_straight_stretches():
+    rate = 10.0
+    front = np.full(200, 2.0)
+    front[10:41] = 3.0 - 0.012 * np.arange(31)  # 30 steps of 1.2 cm: 0.12 m/s at a wall
+    front[60:86] = 0.5 + 0.02 * np.arange(26)  # 25 steps of 2 cm the other way: 0.2 m/s
+    front[100:151] = 1.0 + 0.015 * np.arange(51)  # 50 steps: 0.15 m/s
+    front[160:175] = 1.0 + 0.015 * np.arange(15)  # 14 steps: too short to count
+    front[120] = INF  # no echo splits it: 19 and 29 steps, of which only the second counts
+    r = np.full((200, 12), 2.0)
+    r[:, 0] = front
+    assert approach_speed(r, rate) == pytest.approx(np.median([0.12, 0.2, 0.15]))
+    assert np.isnan(approach_speed(np.full((50, 12), INF), rate))
 
 
 def test_followed_wall_refuses_readings_too_short_for_a_lap():

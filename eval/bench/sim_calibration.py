@@ -12,7 +12,7 @@ the range distribution of the echoes (deciles and a binned histogram), frame-to-
 (median |difference| of consecutive readings of a sensor, both echoes) and the flicker rate
 (an echo followed by none), where the echoes come from (the range bins by quarter of the ring:
 front, open side, back, wall side), and how each wall follower moved, read off its followed-wall sensor
-(distance to the wall, weave, lap: ``followed_wall``). Every real number is computed from the CSV
+(distance to the wall, weave, lap: ``followed_wall``; speed: ``approach_speed``). Every real number is computed from the CSV
 at run time.
 """
 
@@ -42,6 +42,9 @@ RING_SECTORS = {  # the 12 sensors (30 deg apart, clockwise from the front) in f
     "back": (5, 6, 7),
     "wall side": (8, 9, 10),
 }
+FRONT_SENSOR = 0
+STRAIGHT_ROWS = 20  # a front-sensor stretch this long, every step one way, is a straight approach
+STRAIGHT_STEP = 0.06  # m: the most its echo may move in one reading there
 NEAR_WALL = 1.0  # m: echoes of the followed-wall sensor nearer than this are the wall itself
 OFFICE_FILE = Path(__file__).resolve().parents[2] / "configs" / "uci_office.yaml"
 OFFICE_MATERIALS = ("plaster", "foam_brick", "wood", "metal")  # an office's (world.MATERIALS)
@@ -361,6 +364,22 @@ def followed_wall(
     }
 
 
+def approach_speed(r: np.ndarray, rate_hz: float, sensor: int = FRONT_SENSOR) -> float:
+    """m/s: the median speed of the front sensor's straight stretches (``STRAIGHT_ROWS`` or more
+    consecutive echoes, each moving less than ``STRAIGHT_STEP`` m and all the same way), where
+    the robot drives at a wall ahead (or, with the rows in reverse, from one); nan if none."""
+    with np.errstate(invalid="ignore"):  # inf - inf: two readings without an echo
+        step = np.diff(r[:, sensor])
+    speeds = []
+    for sign in (-1.0, 1.0):
+        steady = (sign * step > 0) & (sign * step < STRAIGHT_STEP)  # inf and nan steps are False
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], steady.astype(np.int8), [0]])))
+        for a, b in zip(edges[::2], edges[1::2]):  # steps a..b-1: readings a..b
+            if b - a >= STRAIGHT_ROWS:
+                speeds.append(abs(r[b, sensor] - r[a, sensor]) / (b - a) * rate_hz)
+    return float(np.median(speeds)) if speeds else float("nan")
+
+
 def simulate(office: Office, args: argparse.Namespace) -> np.ndarray:
     """(T, 12) simulated readings of the bench's wall follower in ``office`` (``parser``'s options)."""
     width, height = office.room
@@ -483,6 +502,8 @@ def main() -> None:
         ("lap_s", "lap, s"),
     ):
         print(f"| {label} | {trace[0][key]:.2f} | {trace[1][key]:.2f} |")
+    speeds = [approach_speed(x, args.cycle_hz) for x in (ring, sim_ring)]
+    print(f"| speed at a wall ahead (front sensor), m/s | {speeds[0]:.3f} | {speeds[1]:.3f} |")
     print()
     print(
         f"| statistic | real (UCI, {args.csv.name}) | simulated ({args.office.name}, "
