@@ -11,9 +11,9 @@ side, the statistics a robotics engineer would compare: no-echo rate overall and
 the range distribution of the echoes (deciles and a binned histogram), frame-to-frame jitter
 (median |difference| of consecutive readings of a sensor, both echoes) and the flicker rate
 (an echo followed by none), where the echoes come from (the range bins by quarter of the ring:
-front, open side, back, wall side), and how each wall follower moved, read off its followed-wall sensor
-(distance to the wall, weave, lap: ``followed_wall``; speed: ``approach_speed``). Every real number is computed from the CSV
-at run time.
+front, open side, back, wall side), and how each wall follower moved, read off its followed-wall
+sensor (distance to the wall, weave, lap: ``followed_wall``) and its front one (the speed at a wall
+ahead: ``approach_speed``). Every real number is computed from the CSV at run time.
 """
 
 from __future__ import annotations
