@@ -102,7 +102,9 @@ def test_every_shipped_config_loads_into_its_model(path):
     assert isinstance(LOADERS[prefix](path), MODELS[prefix])
 
 
-@pytest.mark.parametrize("name", ["ablation.yaml", "ablation_real.yaml", "demo.yaml"])
+@pytest.mark.parametrize(
+    "name", ["ablation.yaml", "ablation_real.yaml", "ablation_real_models.yaml", "demo.yaml"]
+)
 def test_ablation_configs_name_a_back_end_config_that_loads(name):
     cfg = load_ablation(CONFIGS / name)
     assert Path(cfg.mapper).resolve() == (CONFIGS / "map_default.yaml").resolve()
