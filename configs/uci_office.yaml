@@ -1,19 +1,51 @@
-# The office of eval.bench.sim_calibration: the best the search found (session 14, README "Against
-# real ultrasonic data") for the simulator's calibrated range law:
+# The office of eval.bench.sim_calibration: an L-shaped room (session 16, README "Against real
+# ultrasonic data"). The real robot turns left once a lap, where its followed-wall sensor loses the
+# wall, and closes on walls ahead at 0.137 m/s (the bench's default speed, read off the real front
+# sensor); the search over L-shaped offices at that speed found it:
 #   .venv/bin/python -m eval.bench.office_search ../shared/data/ultrasonic/uci-wall-following-24.csv \
-#       --out runs/office.yaml --trials 300 --refine 150 --seed 4 --duration 300 --shapes doorway
-# (run with the detection threshold at 0.145; the default, 0.14, keeps it at 9 of 12 on seeds 0-2).
-# A 4.6 x 4.2 m plaster room with two doorways (one onto a corridor whose far wall is 3.6 m out,
-# one onto an alcove 1.2 m deep), two pilasters against its left wall, and a metal cabinet and a
-# small wooden stool inside, clear of the wall-following lane. Until session 14 the bench's office
-# was a hand-built 6.5 x 5.5 m one (git show 7ea2776:configs/uci_office.yaml).
-room: [4.594, 4.226]
+#       --out runs/office.yaml --trials 350 --refine 200 --seed 75 --duration 300 --shapes doorway closed --l-room
+# (run as a runs/-only script before --l-room was written; the same search). A 4.2 x 7.1 m plaster
+# room with its top-right corner (1.2 x 1.4 m) cut away, units against two walls (foam brick,
+# metal, plaster), a small metal cabinet and two round pieces (foam brick, wood) inside, clear of
+# the wall-following lane. Session 14's rectangular office: git show a239d9a:configs/uci_office.yaml.
+room: [4.166, 7.087]
 walls: plaster
-openings:
-- {side: bottom, span: [1.416, 3.044], beyond: 3.644}
-- {side: left, span: [1.686, 2.82], beyond: 1.167}
+openings: []
 pieces:
-- {name: pilaster-1, material: plaster, polygon: [[0.0, 0.165], [0.134, 0.165], [0.134, 0.778], [0.0, 0.778]]}
-- {name: stool, material: wood, circle: [2.025, 2.658, 0.154]}
-- {name: cabinet, material: metal, polygon: [[2.651, 1.322], [2.822, 2.239], [2.028, 2.387], [1.857, 1.47]]}
-- {name: pilaster-2, material: plaster, polygon: [[0.0, 3.291], [0.127, 3.291], [0.127, 3.596], [0.0, 3.596]]}
+- name: wall-1
+  material: foam_brick
+  polygon:
+  - [0.769, 6.816]
+  - [1.768, 6.816]
+  - [1.768, 7.087]
+  - [0.769, 7.087]
+- name: round-2
+  material: foam_brick
+  circle: [2.494, 3.095, 0.285]
+- name: box-3
+  material: metal
+  polygon:
+  - [2.354, 1.691]
+  - [2.659, 2.037]
+  - [2.389, 2.276]
+  - [2.083, 1.931]
+- name: round-4
+  material: wood
+  circle: [1.763, 3.784, 0.177]
+- name: wall-5
+  material: metal
+  polygon:
+  - [2.88, 0.0]
+  - [3.831, 0.0]
+  - [3.831, 0.385]
+  - [2.88, 0.385]
+- name: wall-6
+  material: plaster
+  polygon:
+  - [0.124, 0.0]
+  - [0.728, 0.0]
+  - [0.728, 0.336]
+  - [0.124, 0.336]
+notch:
+  corner: top-right
+  size: [1.214, 1.434]

@@ -9,6 +9,7 @@ import pytest
 
 from egst_graph.config import ConfigError, build
 from egst_graph.sim.sensors.fan import cast_rays
+from egst_graph.sim.world import point_segment_distance
 from eval.bench.office_search import (
     DOORWAY,
     MAX_GAP,
@@ -32,6 +33,7 @@ from eval.bench.sim_calibration import (
     BINS,
     FOLLOWED_SENSOR,
     OFFICE_FILE,
+    Notch,
     Office,
     Opening,
     Piece,
@@ -42,10 +44,12 @@ from eval.bench.sim_calibration import (
     lane_intrusions,
     load_office,
     load_uci,
+    outline,
     scored,
     sector_histograms,
     signed_errors,
     simulate,
+    speed_from,
     statistics,
     weave_from,
     within,
@@ -53,6 +57,7 @@ from eval.bench.sim_calibration import (
 from eval.bench.sim_calibration import parser as bench_parser
 
 INF = np.inf
+REAL_SPEED = 0.13720766129032264  # m/s: approach_speed of the real ring (the bench's default)
 
 
 def test_statistics_on_known_readings():
@@ -156,6 +161,7 @@ WEAVE = 0.21  # m: the real ring's weave amplitude (followed_wall on the UCI CSV
 
 def _bench_args(**kw):
     argv = ["real.csv", "--weave", str(kw.pop("weave", WEAVE)), "--weave-period", "18.8"]
+    argv += ["--speed", str(kw.pop("speed", REAL_SPEED))]
     for key, value in kw.items():
         argv += [f"--{key.replace('_', '-')}", str(value)]
     return bench_parser().parse_args(argv)
@@ -173,7 +179,7 @@ def test_the_shipped_office_loads_into_a_world_with_its_furniture_clear_of_the_l
     args = bench_parser().parse_args(["real.csv"])  # the bench's default weave
     assert args.weave == BENCH_WEAVE
     half_width = lane_half_width(args)
-    assert lane_intrusions(office, lane(width, height, args.wall_distance), half_width) == []
+    assert lane_intrusions(office, office.lane(args.wall_distance), half_width) == []
 
 
 @pytest.mark.parametrize(
@@ -202,24 +208,93 @@ def test_an_office_file_with_a_bad_key_or_piece_is_refused_naming_it(tmp_path, t
         load_office(path)
 
 
-def test_the_shipped_office_is_the_searched_one_with_its_two_doorways():
+def test_the_shipped_office_is_the_searched_l_shaped_room():
     office = load_office(OFFICE_FILE)
-    assert office.room == (4.594, 4.226) and office.walls == "plaster"
-    assert [(o.side, o.beyond) for o in office.openings] == [("bottom", 3.644), ("left", 1.167)]
-    assert [p.name for p in office.pieces] == ["pilaster-1", "stool", "cabinet", "pilaster-2"]
-    assert [p.material for p in office.pieces] == ["plaster", "wood", "metal", "plaster"]
-    # behind each doorway its far wall, parallel to the side: below the bottom, left of the left
-    bottom, left = office.far_walls()
-    assert np.allclose(bottom[[1, 3]], -3.644) and np.allclose(left[[0, 2]], -1.167)
+    assert office.room == (4.166, 7.087) and office.walls == "plaster" and office.openings == []
+    assert office.notch == Notch(corner="top-right", size=(1.214, 1.434))
+    assert [p.name for p in office.pieces] == [
+        "wall-1", "round-2", "box-3", "round-4", "wall-5", "wall-6"
+    ]  # fmt: skip
+    # six walls: the top and right sides stop at the cut, whose two faces close the room
+    walls = np.round(office.wall_segments(), 6).tolist()
+    assert sorted(walls) == sorted(
+        [
+            [0.0, 0.0, 4.166, 0.0],  # bottom
+            [4.166, 0.0, 4.166, 5.653],  # right, up to the cut
+            [0.0, 7.087, 2.952, 7.087],  # top, up to the cut
+            [0.0, 0.0, 0.0, 7.087],  # left
+            [2.952, 7.087, 2.952, 5.653],  # the cut's two faces
+            [2.952, 5.653, 4.166, 5.653],
+        ]
+    )
+
+
+def test_an_l_shaped_rooms_lane_turns_left_once_and_keeps_its_clearance():
+    office = Office(room=(4.4, 5.0), notch=Notch(corner="bottom-left", size=(1.2, 1.5)))
+    corners = office.outline()
+    assert corners.tolist() == [[0, 5], [4.4, 5], [4.4, 0], [1.2, 0], [1.2, 1.5], [0, 1.5]]
+    loop = office.lane(0.9)
+    step = np.diff(loop, axis=0, append=loop[:1])
+    heading = np.unwrap(np.arctan2(step[:, 1], step[:, 0]))
+    turns = np.diff(heading)
+    assert heading[-1] - heading[0] == pytest.approx(-2 * np.pi, abs=0.05)  # one lap, clockwise
+    assert turns[turns > 0].sum() == pytest.approx(np.pi / 2, abs=0.05)  # one left quarter turn
+    # as long as its bounding rectangle's lane less two more rounded turns (2 - pi / 2) 0.5 m each
+    rect = lane(outline(4.4, 5.0), 0.9)
+    length = np.linalg.norm(step, axis=1).sum()
+    rect_length = np.linalg.norm(np.diff(rect, axis=0, append=rect[:1]), axis=1).sum()
+    assert length == pytest.approx(rect_length - 2 * (2 - np.pi / 2) * 0.5, abs=0.02)
+    gap = point_segment_distance(loop, office.wall_segments())
+    assert gap.min() == pytest.approx(0.9, abs=1e-6)  # the lane's legs along every wall
+
+
+@pytest.mark.parametrize(
+    "notch, pieces, openings, message",
+    [
+        ({"corner": "top-left", "size": [5.0, 1.0]}, [], [], "notch: size \\[5.0, 1.0\\]"),
+        (
+            {"corner": "top-left", "size": [1.0, 1.0]},
+            [{"name": "desk", "material": "wood", "circle": [0.5, 4.5, 0.2]}],
+            [],
+            "pieces.0 \\('desk'\\) stands in the notch",
+        ),
+        (
+            {"corner": "bottom-right", "size": [1.0, 1.0]},
+            [],
+            [{"side": "bottom", "span": [3.0, 3.8]}],
+            "a bottom span lies in the notch",
+        ),
+    ],
+)
+def test_an_l_shaped_office_refuses_what_does_not_fit_its_cut(notch, pieces, openings, message):
+    data = {"room": [4.4, 5.0], "notch": notch, "pieces": pieces, "openings": openings}
+    with pytest.raises(ConfigError, match=message):
+        build(Office, data)
 
 
 def test_the_benchs_default_reproduces_the_readmes_table():
-    # README "Against real ultrasonic data", session 14 (seed 0, 600 s, the bench's default weave):
-    # no echo 12.2 %, flicker 3.0 %, bins 4.5 36.7 16.8 12.9 9.6 9.4 6.8 2.0 1.3 0.0 %.
-    args = bench_parser().parse_args(["real.csv"])
+    # README "Against real ultrasonic data", session 16 (seed 0, 600 s, the bench's default weave
+    # and the real ring's speed): no echo 12.7 %, flicker 2.7 %, bins 5.4 36.0 18.7 16.4 7.7 6.9
+    # 4.7 2.1 1.4 0.8 %.
+    args = bench_parser().parse_args(["real.csv", "--speed", repr(REAL_SPEED)])
     sim = scored(statistics(simulate(load_office(OFFICE_FILE), args)))
-    table = [12.24, 2.99, 4.52, 36.69, 16.78, 12.86, 9.64, 9.41, 6.82, 1.96, 1.32, 0.0]
+    table = [12.68, 2.74, 5.42, 35.95, 18.68, 16.41, 7.72, 6.93, 4.70, 2.07, 1.36, 0.75]
     assert 100 * sim == pytest.approx(table, abs=0.06)
+
+
+@pytest.mark.skipif(not UCI_CSV.is_file(), reason=f"{UCI_CSV} (the real ring's data) is absent")
+def test_the_benchs_default_speed_is_the_real_rings():
+    args = bench_parser().parse_args([str(UCI_CSV)])
+    assert args.speed is None
+    speed_from(load_uci(UCI_CSV), args)
+    assert args.speed == REAL_SPEED
+
+
+def test_a_speed_that_cannot_be_read_or_is_not_one_is_refused():
+    with pytest.raises(ValueError, match="no straight stretch of the real front sensor"):
+        speed_from(np.full((50, 12), INF), bench_parser().parse_args(["x"]))
+    with pytest.raises(ValueError, match="--speed: positive m/s, got -0.1"):
+        speed_from(np.full((50, 12), INF), bench_parser().parse_args(["x", "--speed", "-0.1"]))
 
 
 def test_an_opening_leaves_a_gap_in_its_wall_where_the_file_says(tmp_path):
@@ -292,7 +367,7 @@ def test_the_bench_refuses_furniture_in_the_wall_followers_lane():
     ):
         simulate(office, _bench_args())
     # the same chair clear of a narrower weave's lane: then it is the weave that decides
-    assert lane_intrusions(office, lane(4.4, 4.6, 0.9), 0.05) == []
+    assert lane_intrusions(office, office.lane(0.9), 0.05) == []
 
 
 # --- the search ---------------------------------------------------------------------------------------
@@ -327,7 +402,7 @@ def _bounds():
 def test_bounds_length_gives_the_lane_the_lap_asks_for():
     b = _bounds()
     for width, path_length in ((4.2, 9.0), (4.6, 11.0)):
-        loop = lane(width, b.length(width, path_length), b.clearance)
+        loop = lane(outline(width, b.length(width, path_length)), b.clearance)
         perimeter = np.linalg.norm(np.diff(loop, axis=0, append=loop[:1]), axis=1).sum()
         assert perimeter == pytest.approx(path_length, abs=0.02)
 
@@ -341,7 +416,7 @@ def test_random_offices_are_plausible_and_clear_of_the_lane():
             assert v - u <= MAX_GAP and u >= b.clearance + 0.5
         width, height = office.room
         assert b.width[0] <= width <= b.width[1] and N_PIECES[0] <= len(c.specs) <= N_PIECES[1]
-        assert lane_intrusions(office, lane(width, height, b.clearance), b.half_width) == []
+        assert lane_intrusions(office, office.lane(b.clearance), b.half_width) == []
         assert len(office.openings) == len(c.openings)
         assert len(office.pieces) == len(c.specs) + len(c.row)
         for p in office.pieces[len(c.specs) :]:  # an open side's row stands against that side
@@ -353,6 +428,33 @@ def test_random_offices_are_plausible_and_clear_of_the_lane():
         assert mutated is not None and c2 != c
 
 
+def test_random_l_shaped_offices_keep_their_lane_and_the_laps_length():
+    b, rng = _bounds(), np.random.default_rng(5)
+    for shape_ in ("closed", "doorway"):
+        c, office = random_candidate(rng, b, (shape_,), l_room=True)
+        assert office.notch is not None and c.corners == 6
+        loop = office.lane(b.clearance)
+        perimeter = np.linalg.norm(np.diff(loop, axis=0, append=loop[:1]), axis=1).sum()
+        assert perimeter == pytest.approx(c.path_length, abs=0.02)  # Bounds.length, six corners
+        assert lane_intrusions(office, loop, b.half_width) == []
+        a, h = office.notch.size
+        assert min(a, h) >= 1.0 and office.room[0] - a >= 2.8 and office.room[1] - h >= 2.8
+        c2, mutated = mutate(rng, c, b)
+        assert mutated is not None and mutated.notch is not None and c2 != c
+    with pytest.raises(ValueError, match="an L-shaped office has no open side"):
+        random_candidate(rng, b, ("open-side",), l_room=True)
+
+
+def test_the_search_writes_an_l_shaped_office_the_bench_loads(tmp_path):
+    b = _bounds()
+    c = Candidate(4.4, 10.0, (), notch=(1, 1.2, 1.4))
+    o = search_office(c, b)
+    dump(o, tmp_path / "l.yaml", "an L")
+    assert load_office(tmp_path / "l.yaml").notch == Notch(corner="top-right", size=(1.2, 1.4))
+    assert search_office(replace(c, notch=(1, 0.8, 1.4)), b) is None  # a face too short to turn
+    assert search_office(replace(c, notch=(1, 2.0, 1.4)), b) is None  # an arm too narrow
+
+
 def test_the_search_checks_the_lane_of_the_room_it_writes():
     # a 4.4004 m room is written as 4.400 m: its lane's right leg moves 0.4 mm towards a box whose
     # right edge stands at x = 2.920, 0.5804 m from the unrounded leg and 0.5800 m from the written
@@ -361,7 +463,7 @@ def test_the_search_checks_the_lane_of_the_room_it_writes():
     c = Candidate(4.4004, 10.0, (box,))
     assert search_office(c, b) is None  # the bench would refuse it, in the middle of a search
     o = search_office(replace(c, width=4.4), replace(b, half_width=0.5798))
-    assert lane_intrusions(o, lane(*o.room, b.clearance), 0.5798) == []
+    assert lane_intrusions(o, o.lane(b.clearance), 0.5798) == []
 
 
 def test_the_search_refuses_overlapping_pieces_and_writes_a_file_the_bench_loads(tmp_path):
@@ -447,4 +549,4 @@ def test_an_office_open_on_one_side_has_three_walls_and_its_lane_clear():
     assert not np.any((walls[:, 1] == 0) & (walls[:, 3] == 0)) and len(walls) == 3
     args = bench_parser().parse_args(["x"])
     half_width = lane_half_width(args)
-    assert lane_intrusions(office, lane(width, height, args.wall_distance), half_width) == []
+    assert lane_intrusions(office, office.lane(args.wall_distance), half_width) == []

@@ -15,8 +15,9 @@ Constrained by what the real ring measures (computed from the CSV at run time):
 - the room's width: the real robot's 90 deg sensor (across the room, away from the followed wall)
   holds a steady far reading on one leg (``across``: the modal 0.1 m bin of its echoes beyond
   2.5 m); that plus the ring radius and the centre-to-wall distance, +-``ACROSS_TOLERANCE``;
-- the room's length: the lap. The bench drives its set path at ``--speed``, so a real lap of
-  ``followed_wall``'s lap_s gives the path's length, +-``LAP_TOLERANCE``, and the length follows;
+- the room's length: the lap. The bench drives its set path at ``--speed`` (by default the real
+  ring's speed at a wall ahead, ``approach_speed``), so a real lap of ``followed_wall``'s lap_s
+  gives the path's length, +-``LAP_TOLERANCE``, and the length follows;
 - the lane: the wall follower's path plus its weave (the bench's: 0.05 m by default; the real
   robot's, about 0.21 m, with ``--real-weave``), the ring radius and
   ``sim_calibration.LANE_MARGIN`` stays free of furniture.
@@ -27,7 +28,8 @@ space whose walls are beyond the ring's range, so nothing echoes there; a reacti
 its line across a doorway, so each lies on a straight leg of its lane); ``open-side`` (a whole side open onto an open-plan floor, the lap's fourth side a row of
 units, desks or cabinets, standing along it with gaps of at most ``MAX_GAP``, which the follower
 follows there). Any stretch without wall or unit is at most ``MAX_GAP`` long and off the lane's
-corner turns.
+corner turns. With ``--l-room`` every office is an L (``Notch``: a corner cut away, closed or with
+doorways): the real robot turns left once a lap, where its followed-wall sensor loses the wall.
 
 Fitted (a plausible office; none of the sensor model is touched): the room's width and length
 within those bands, its openings (or open side's row of units), and 3-8 pieces of furniture, each a box (0.3-1.6 m a side, any rotation), a
@@ -53,10 +55,12 @@ from egst_graph.sim.world import point_segment_distance, points_in_polygon
 from eval.bench.sim_calibration import (
     BINS,
     CIRCLE_SIDES,
+    CORNERS,
     LANE_CORNER,
     OFFICE_MATERIALS,
     SIDES,
     WITHIN,
+    Notch,
     Office,
     Opening,
     Piece,
@@ -64,10 +68,12 @@ from eval.bench.sim_calibration import (
     lane,
     lane_half_width,
     load_uci,
+    outline,
     relative_errors,
     scored,
     signed_errors,
     simulate,
+    speed_from,
     statistics,
     weave_from,
     weave_label,
@@ -111,10 +117,11 @@ class Bounds:
     clearance: float  # robot centre to the walls
     half_width: float  # of the lane kept free: weave + ring radius + margin
 
-    def length(self, width: float, path_length: float) -> float:
-        """Room length whose lane (``sim_calibration.lane``) is ``path_length`` long."""
-        c = self.clearance
-        return path_length / 2 - width + 4 * c + 4 * LANE_CORNER - np.pi * LANE_CORNER
+    def length(self, width: float, path_length: float, corners: int = 4) -> float:
+        """Room length whose lane (``sim_calibration.lane``) is ``path_length`` long; an L's
+        (six corners) as its bounding rectangle's, less two more rounded turns."""
+        c, r = self.clearance, LANE_CORNER
+        return path_length / 2 - width + 4 * c + corners * (r - np.pi * r / 4)
 
 
 def bounds(ring: np.ndarray, args: argparse.Namespace) -> Bounds:
@@ -157,6 +164,17 @@ class Candidate:
     specs: tuple[Spec, ...]
     openings: tuple[tuple[int, float, float, float | None], ...] = ()
     row: tuple[Spec, ...] = ()
+    notch: tuple[int, float, float] | None = None  # corner (``CORNERS``), size along x and y
+
+    @property
+    def corners(self) -> int:
+        return 4 if self.notch is None else 6
+
+    def room_notch(self) -> Notch | None:
+        if self.notch is None:
+            return None
+        k, a, b = self.notch
+        return Notch(corner=CORNERS[k], size=(round(a, 3), round(b, 3)))
 
 
 def piece(spec: Spec, name: str, width: float, height: float) -> Piece:
@@ -219,9 +237,11 @@ def office(c: Candidate, bounds: Bounds) -> Office | None:
     overlapping, or with a stretch without wall the follower could not cross straight: longer than
     ``MAX_GAP`` or reaching into a corner's turn)."""
     # the room as the office writes it (mm): every check here, and the bench's, sees the same one
-    height = round(bounds.length(c.width, c.path_length), 3)
+    height = round(bounds.length(c.width, c.path_length, c.corners), 3)
     c = replace(c, width=round(c.width, 3))
     if not all(fits(s) for s in c.specs + c.row):
+        return None
+    if c.notch is not None and not notch_fits(c, height, bounds):
         return None
     gaps = uncovered(c, height)
     if not c.row and (  # doorways: each 0.8-2 m wide, no unit standing in one
@@ -242,7 +262,7 @@ def office(c: Candidate, bounds: Bounds) -> Office | None:
     pts = [p.points() for p in pieces]
     if any(np.any(q < 0) or np.any(q > (c.width + 1e-9, height + 1e-9)) for q in pts):
         return None
-    path = lane(c.width, height, bounds.clearance)
+    path = lane(outline(c.width, height, c.room_notch()), bounds.clearance)
     segs = [p.segments() for p in pieces]
     if any(point_segment_distance(path, s).min() < bounds.half_width for s in segs):
         return None
@@ -264,9 +284,27 @@ def office(c: Candidate, bounds: Bounds) -> Office | None:
         for k, a, b, d in c.openings
     ]
     try:
-        return Office(room=(c.width, height), openings=openings, pieces=pieces)
-    except ValueError:  # an opening off its side
+        return Office(
+            room=(c.width, height), openings=openings, pieces=pieces, notch=c.room_notch()
+        )
+    except ValueError:  # an opening off its side or in the notch, a piece in the notch
         return None
+
+
+def notch_fits(c: Candidate, height: float, bounds: Bounds) -> bool:
+    """An L's cut leaves the lane its turns: each of the cut's two faces holds two of them, each
+    arm of the room two more and the lane between; a doorway on a cut side stays on a straight
+    leg, one turn's room off the cut."""
+    k, a, b = c.notch
+    turn = bounds.clearance + LANE_CORNER
+    if min(a, b) < 2 * LANE_CORNER or c.width - a < 2 * turn or height - b < 2 * turn:
+        return False
+    room = Office(room=(c.width, height), notch=c.room_notch())
+    for side, u, v, _ in c.openings:
+        cut = room.cut(SIDES[side])
+        if cut is not None and not (v <= cut[0] - turn or u >= cut[1] + turn):
+            return False
+    return True
 
 
 def random_spec(rng: np.random.Generator, width: float, height: float, bounds: Bounds) -> Spec:
@@ -329,18 +367,23 @@ def random_beyond(rng: np.random.Generator) -> float | None:
 
 
 def random_candidate(
-    rng: np.random.Generator, bounds: Bounds, shapes: tuple[str, ...] = SHAPES
+    rng: np.random.Generator, bounds: Bounds, shapes: tuple[str, ...] = SHAPES, l_room: bool = False
 ) -> tuple[Candidate, Office]:
+    """A random office of one of ``shapes``; with ``l_room``, an L (a corner cut away: not with
+    an open side, whose row of units runs the side's whole length)."""
     while True:
         width, path_length = (
             float(rng.uniform(*bounds.width)),
             float(rng.uniform(*bounds.path_length)),
         )
-        height = bounds.length(width, path_length)
+        height = bounds.length(width, path_length, 6 if l_room else 4)
         shape = str(rng.choice(shapes))
+        if l_room and shape == "open-side":
+            raise ValueError("an L-shaped office has no open side: --shapes closed doorway")
         openings, row = random_openings(rng, shape, width, height, bounds)
-        c = Candidate(width, path_length, (), openings, row)
-        if shape != "closed" and (not openings or office(c, bounds) is None):
+        notch = random_notch(rng, width, height, bounds) if l_room else None
+        c = Candidate(width, path_length, (), openings, row, notch)
+        if (shape != "closed" and not openings) or office(c, bounds) is None:
             continue
         n = int(rng.integers(N_PIECES[0], N_PIECES[1] + 1))
         for _ in range(200):  # place one at a time, each where it fits
@@ -351,6 +394,16 @@ def random_candidate(
                 c = grown
 
 
+def random_notch(
+    rng: np.random.Generator, width: float, height: float, bounds: Bounds
+) -> tuple[int, float, float]:
+    """A corner and a cut of it that leaves each arm of the room its lane (``notch_fits``)."""
+    least, turn = 2 * LANE_CORNER, bounds.clearance + LANE_CORNER
+    a = rng.uniform(least, max(least, width - 2 * turn))
+    b = rng.uniform(least, max(least, height - 2 * turn))
+    return int(rng.integers(len(CORNERS))), float(a), float(b)
+
+
 def mutate(rng: np.random.Generator, c: Candidate, bounds: Bounds) -> tuple[Candidate, Office]:
     """A small change (room, one piece's place, size, angle or material; a piece added,
     removed or replaced) that is still an office."""
@@ -359,7 +412,10 @@ def mutate(rng: np.random.Generator, c: Candidate, bounds: Bounds) -> tuple[Cand
         specs = list(c.specs)
         k = int(rng.integers(len(specs)))
         new = c
-        if move == 0:
+        if c.notch is not None and rng.random() < 0.2:  # the cut larger or smaller
+            corner, a, b = c.notch
+            new = replace(c, notch=(corner, *(np.array([a, b]) + rng.normal(0, 0.1, 2)).tolist()))
+        elif move == 0:
             new = replace(
                 c,
                 width=float(np.clip(c.width + rng.normal(0, 0.05), *bounds.width)),
@@ -400,7 +456,7 @@ def mutate(rng: np.random.Generator, c: Candidate, bounds: Bounds) -> tuple[Cand
         elif move == 4 and len(specs) > N_PIECES[0]:
             del specs[k]
         else:
-            height = bounds.length(c.width, c.path_length)
+            height = bounds.length(c.width, c.path_length, c.corners)
             spec = random_spec(rng, c.width, height, bounds)
             if len(specs) < N_PIECES[1] and rng.random() < 0.5:
                 specs.append(spec)
@@ -435,7 +491,7 @@ def dump(o: Office, path: Path, header: str) -> None:
             | ({"polygon": [[round(x, 3), round(y, 3)] for x, y in p.polygon]} if p.polygon else {})
             for p in o.pieces
         ],
-    }
+    } | ({"notch": {"corner": o.notch.corner, "size": list(o.notch.size)}} if o.notch else {})
     body = yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100)
     atomic_write_text(
         path, "".join(f"# {line}\n".replace("# \n", "#\n") for line in header.splitlines()) + body
@@ -484,11 +540,18 @@ def main() -> None:
         help="the wall follower weaves as the real one does (the bench's --real-weave; its "
         "wider lane keeps furniture farther from the path)",
     )
+    ap.add_argument(
+        "--l-room",
+        action="store_true",
+        help="every office an L, one corner cut away (the real robot turns left once a lap, where "
+        "its followed-wall sensor loses the wall)",
+    )
     opts = ap.parse_args()
     weave = ["--real-weave"] if opts.real_weave else []
     args = bench_parser().parse_args([str(opts.csv), "--duration", str(opts.duration), *weave])
     ring = load_uci(opts.csv)
     weave_from(ring, args)
+    speed_from(ring, args)
     real = scored(statistics(ring))
     b = bounds(ring, args)
     rng = np.random.default_rng(opts.seed)
@@ -510,7 +573,7 @@ def main() -> None:
         task = progress.add_task("random", total=opts.trials + refine)
         for step in range(opts.trials + refine):
             if step < opts.trials or best is None:
-                c, o = random_candidate(rng, b, tuple(opts.shapes))
+                c, o = random_candidate(rng, b, tuple(opts.shapes), opts.l_room)
             else:
                 c, o = mutate(rng, best, b)
             sim = evaluate(o, args)
@@ -538,8 +601,9 @@ def main() -> None:
         f"An office for eval.bench.sim_calibration, found by\n"
         f"  python -m eval.bench.office_search {opts.csv} --out {opts.out} --trials {opts.trials}"
         f" --refine {refine} --seed {opts.seed} --duration {opts.duration:g}"
-        f" --shapes {' '.join(opts.shapes)}{' --real-weave' if opts.real_weave else ''}\n"
-        f"Bench: {weave_label(args)}, seed {args.seed}. Within {100 * WITHIN:.0f} %: {within(best_sim, real)} of 12"
+        f" --shapes {' '.join(opts.shapes)}{' --real-weave' if opts.real_weave else ''}"
+        f"{' --l-room' if opts.l_room else ''}\n"
+        f"Bench: {weave_label(args)}, {args.speed:.3f} m/s, seed {args.seed}. Within {100 * WITHIN:.0f} %: {within(best_sim, real)} of 12"
         f" (no echo + flicker {'missed' if best_rank[0] else 'met'}, {-best_rank[1]} bins);"
         f" worst {100 * best_rank[2]:.0f} %, at {worst}.\n",
     )

@@ -3,10 +3,11 @@
     .venv/bin/python -m eval.bench.sim_calibration ../shared/data/ultrasonic/uci-wall-following-24.csv
 
 Takes every second real sensor (a 12 x 30 deg ring like ours), simulates a comparable scene (an
-office: a rectangular room, its openings and its furniture from a YAML file, ``--office``, by
-default configs/uci_office.yaml; the robot following the walls clockwise with the wall on its left,
-weaving 0.05 m either side every 4-6 s (drawn from the seed's stream), as the bench always did, or
-as the real one does with ``--real-weave``; the ring read at the data's rate) and prints, side by
+office: a rectangular or L-shaped room, its openings and its furniture from a YAML file,
+``--office``, by default configs/uci_office.yaml; the robot following the walls clockwise with the
+wall on its left, at the real one's speed at a wall ahead unless ``--speed`` says, weaving 0.05 m
+either side every 4-6 s (drawn from the seed's stream), as the bench always did, or as the real one
+does with ``--real-weave``; the ring read at the data's rate) and prints, side by
 side, the statistics a robotics engineer would compare: no-echo rate overall and per sensor direction,
 the range distribution of the echoes (deciles and a binned histogram), frame-to-frame jitter
 (median |difference| of consecutive readings of a sensor, both echoes) and the flicker rate
@@ -50,6 +51,7 @@ OFFICE_FILE = Path(__file__).resolve().parents[2] / "configs" / "uci_office.yaml
 OFFICE_MATERIALS = ("plaster", "foam_brick", "wood", "metal")  # an office's (world.MATERIALS)
 CIRCLE_SIDES = 16
 SIDES = ("bottom", "right", "top", "left")
+CORNERS = ("top-left", "top-right", "bottom-right", "bottom-left")  # clockwise, as the lane runs
 BENCH_WEAVE = 0.05  # m: the bench's own weave, the default (period drawn uniform 4-6 s)
 BENCH_WEAVE_PERIOD = (4.0, 6.0)
 LANE_MARGIN = 0.1  # m kept between the robot's ring, at the far end of its weave, and furniture
@@ -117,14 +119,24 @@ class Opening(_Section):
     )
 
 
+class Notch(_Section):
+    """A corner of the room cut away, ``size`` m along x and y: an L-shaped room, whose wall
+    follower turns left once a lap, around the cut's inner corner."""
+
+    corner: Literal[CORNERS]
+    size: tuple[float, float]
+
+
 class Office(_Section):
-    """A rectangular office, ``room`` = width x height m with its corner at the origin, walls of
-    ``walls`` except where ``openings`` are, and its furniture."""
+    """A rectangular office, ``room`` = width x height m with its corner at the origin, or an
+    L-shaped one (``notch``: a corner cut away), walls of ``walls`` except where ``openings`` are,
+    and its furniture."""
 
     room: tuple[float, float]
     walls: Literal[OFFICE_MATERIALS] = "plaster"
     openings: list[Opening] = []
     pieces: list[Piece] = []
+    notch: Notch | None = None
 
     @model_validator(mode="after")
     def _inside(self) -> "Office":
@@ -135,8 +147,23 @@ class Office(_Section):
             pts = piece.points()
             if np.any(pts < -1e-9) or np.any(pts > np.array(self.room) + 1e-9):
                 raise ValueError(f"pieces.{k} ({piece.name!r}) reaches outside the room")
+        if self.notch is not None:
+            a, b = self.notch.size
+            if not (0 < a < width and 0 < b < height):
+                raise ValueError(f"notch: size {list(self.notch.size)} is not within the room")
+            cut = np.array([self.notch_point(), self.outline_corner()])
+            for k, piece in enumerate(self.pieces):
+                inside = np.all((piece.points() > cut.min(axis=0) + 1e-9), axis=1) & np.all(
+                    piece.points() < cut.max(axis=0) - 1e-9, axis=1
+                )
+                if inside.any():
+                    raise ValueError(f"pieces.{k} ({piece.name!r}) stands in the notch")
         for side in SIDES:
             spans = sorted(o.span for o in self.openings if o.side == side)
+            if (cut := self.cut(side)) is not None and any(
+                a < cut[1] and b > cut[0] for a, b in spans
+            ):
+                raise ValueError(f"openings: a {side} span lies in the notch ({list(cut)} m)")
             for a, b in spans:
                 if not 0 <= a < b <= self.side_length(side) + 1e-9:
                     raise ValueError(
@@ -149,8 +176,43 @@ class Office(_Section):
     def side_length(self, side: str) -> float:
         return self.room[0] if side in ("bottom", "top") else self.room[1]
 
+    def outline_corner(self) -> np.ndarray:
+        """The room's corner the notch cuts away."""
+        width, height = self.room
+        return np.array(_corner_points(width, height)[CORNERS.index(self.notch.corner)])
+
+    def notch_point(self) -> np.ndarray:
+        """The notch's inner corner, inside the room: where its follower turns left."""
+        width, height = self.room
+        corner = self.outline_corner()
+        inward = np.sign(np.array([width, height]) / 2 - corner)
+        return corner + inward * np.array(self.notch.size)
+
+    def cut(self, side: str) -> tuple[float, float] | None:
+        """The part of ``side`` (m along it, as ``Opening.span``) that the notch cuts away."""
+        if self.notch is None:
+            return None
+        corner, inner = self.outline_corner(), self.notch_point()
+        along = 0 if side in ("bottom", "top") else 1
+        on_side = {"bottom": corner[1] == 0, "top": corner[1] > 0, "left": corner[0] == 0}.get(
+            side, corner[0] > 0
+        )
+        if not on_side:
+            return None
+        a, b = sorted((corner[along], inner[along]))
+        return (float(a), float(b))
+
+    def outline(self) -> np.ndarray:
+        """``(V, 2)`` the room's corners clockwise from the top-left (an L: six)."""
+        return outline(*self.room, self.notch)
+
+    def lane(self, clearance: float) -> np.ndarray:
+        """The wall follower's set path, ``clearance`` inside the walls (``lane``)."""
+        return lane(self.outline(), clearance)
+
     def wall_segments(self) -> np.ndarray:
-        """``(S, 4)`` the room's walls, each side split around its openings."""
+        """``(S, 4)`` the room's walls, each side split around its openings (and the notch's cut,
+        whose two inner faces stand in its place)."""
         width, height = self.room
         ends = {  # a point along each side at distance u from its start
             "bottom": lambda u: (u, 0.0),
@@ -161,11 +223,15 @@ class Office(_Section):
         segs = []
         for side in SIDES:
             start = 0.0
-            spans = sorted(o.span for o in self.openings if o.side == side)
+            cut = [] if (c := self.cut(side)) is None else [c]
+            spans = sorted([o.span for o in self.openings if o.side == side] + cut)
             for a, b in [*spans, (self.side_length(side), None)]:
                 if a > start:
                     segs.append([*ends[side](start), *ends[side](a)])
                 start = b
+        if self.notch is not None:
+            (cx, cy), (mx, my) = self.outline_corner(), self.notch_point()
+            segs += [[mx, cy, mx, my], [mx, my, cx, my]]
         return np.array(segs, float).reshape(-1, 4)
 
     def far_walls(self) -> np.ndarray:
@@ -214,31 +280,54 @@ def lane_intrusions(office: Office, path: np.ndarray, half_width: float) -> list
     return [f"{name} ({gap:.2f} m)" for name, gap in gaps if gap < half_width]
 
 
-def lane(width: float, height: float, clearance: float) -> np.ndarray:
-    """``(P, 2)`` points, 1 cm apart, of a rounded rectangle ``clearance`` inside the walls,
-    clockwise (wall on the left) from the top-left: the wall follower's set path."""
-    corner = LANE_CORNER
-    x0, y0, x1, y1 = clearance, clearance, width - clearance, height - clearance
-    # Clockwise: along the top to the right, down the right side, back along the bottom, up the left.
-    legs = [
-        ((x0 + corner, y1), (x1 - corner, y1)),
-        ((x1, y1 - corner), (x1, y0 + corner)),
-        ((x1 - corner, y0), (x0 + corner, y0)),
-        ((x0, y0 + corner), (x0, y1 - corner)),
-    ]
-    centres = [
-        (x1 - corner, y1 - corner),
-        (x1 - corner, y0 + corner),
-        (x0 + corner, y0 + corner),
-        (x0 + corner, y1 - corner),
-    ]
+def _corner_points(width: float, height: float) -> list[tuple[float, float]]:
+    """A width x height room's corners in ``CORNERS`` order."""
+    return [(0.0, height), (width, height), (width, 0.0), (0.0, 0.0)]
+
+
+def outline(width: float, height: float, notch: Notch | None = None) -> np.ndarray:
+    """``(V, 2)`` a room's corners clockwise from the top-left; with a ``notch``, its corner
+    replaced by the three of the cut (along the wall before it, the inner corner, along the wall
+    after it)."""
+    v = np.array(_corner_points(width, height))
+    if notch is None:
+        return v
+    k = CORNERS.index(notch.corner)
+    before, corner, after = v[k - 1], v[k], v[(k + 1) % 4]
+    d_in = (corner - before) / np.linalg.norm(corner - before)
+    d_out = (after - corner) / np.linalg.norm(after - corner)
+    size = np.array(notch.size)
+    back, on = np.abs(d_in) @ size, np.abs(d_out) @ size  # the cut's extent along each wall
+    cut = [corner - back * d_in, corner - back * d_in + on * d_out, corner + on * d_out]
+    return np.concatenate([v[:k], cut, v[k + 1 :]])
+
+
+def lane(corners: np.ndarray, clearance: float) -> np.ndarray:
+    """``(P, 2)`` points, 1 cm apart, of the wall follower's set path in a room whose walls run
+    through ``corners`` (``outline``: clockwise, so the wall is on the follower's left), from the
+    top-left: each wall's line ``clearance`` inside, its corners rounded on ``LANE_CORNER`` arcs
+    (right turns, and left ones around an L's inner corner)."""
+    r = LANE_CORNER
+    ahead = np.roll(corners, -1, axis=0) - corners
+    ahead /= np.linalg.norm(ahead, axis=1, keepdims=True)  # wall k: corner k -> k + 1
+    right = np.stack([ahead[:, 1], -ahead[:, 0]], axis=1)  # into the room
+    ends, arcs = [], []
+    for k in range(len(corners)):
+        d_in, d_out = ahead[k - 1], ahead[k]
+        at = corners[k] + clearance * (right[k - 1] + right[k])  # the two walls' lines meet here
+        turns_right = d_in[0] * d_out[1] - d_in[1] * d_out[0] < 0
+        enter, leave = at - r * d_in, at + r * d_out
+        centre = enter + r * (right[k - 1] if turns_right else -right[k - 1])
+        start = np.arctan2(*(enter - centre)[::-1])
+        sweep = np.linspace(0.0, np.pi / 2, 80, endpoint=False)  # a quarter turn
+        angle = start - sweep if turns_right else start + sweep
+        ends.append((enter, leave))
+        arcs.append(centre + r * np.stack([np.cos(angle), np.sin(angle)], axis=1))
     pts = []
-    for (a, b), c in zip(legs, centres):
-        n = max(2, int(np.hypot(b[0] - a[0], b[1] - a[1]) / 0.01))
-        pts.append(np.linspace(a, b, n, endpoint=False))
-        start = np.arctan2(b[1] - c[1], b[0] - c[0])
-        arc = start - np.linspace(0.0, np.pi / 2, 80, endpoint=False)  # clockwise quarter turn
-        pts.append(np.stack([c[0] + corner * np.cos(arc), c[1] + corner * np.sin(arc)], axis=1))
+    for k in range(len(corners)):  # leg along wall k, then the turn at its end
+        a, b = ends[k][1], ends[(k + 1) % len(corners)][0]
+        pts.append(np.linspace(a, b, max(2, int(np.hypot(*(b - a)) / 0.01)), endpoint=False))
+        pts.append(arcs[(k + 1) % len(corners)])
     return np.concatenate(pts)
 
 
@@ -382,8 +471,7 @@ def approach_speed(r: np.ndarray, rate_hz: float, sensor: int = FRONT_SENSOR) ->
 
 def simulate(office: Office, args: argparse.Namespace) -> np.ndarray:
     """(T, 12) simulated readings of the bench's wall follower in ``office`` (``parser``'s options)."""
-    width, height = office.room
-    loop = lane(width, height, args.wall_distance)
+    loop = office.lane(args.wall_distance)
     half_width = lane_half_width(args)
     if blocked := lane_intrusions(office, loop, half_width):
         raise ValueError(
@@ -423,8 +511,7 @@ def parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--speed",
         type=float,
-        default=0.1,
-        help="m/s (the real front sensor moves ~1 cm per reading)",
+        help="m/s (default: the real ring's speed at a wall ahead, approach_speed: about 0.137)",
     )
     parser.add_argument(
         "--heading-swing",
@@ -474,6 +561,16 @@ def weave_from(ring: np.ndarray, args: argparse.Namespace) -> None:
         args.weave_period = [trace["weave_period_s"]]
 
 
+def speed_from(ring: np.ndarray, args: argparse.Namespace) -> None:
+    """Without ``--speed``: the real ring's speed at a wall ahead (``approach_speed``)."""
+    if args.speed is None:
+        args.speed = approach_speed(ring, args.cycle_hz)
+        if not np.isfinite(args.speed):
+            raise ValueError("no straight stretch of the real front sensor to read a speed off")
+    elif args.speed <= 0:
+        raise ValueError(f"--speed: positive m/s, got {args.speed}")
+
+
 def weave_label(args: argparse.Namespace) -> str:
     period = args.weave_period
     when = f"{period[0]:g} s" if len(period) == 1 else f"{period[0]:g}-{period[1]:g} s (seeded)"
@@ -485,6 +582,7 @@ def main() -> None:
     try:
         office, ring = load_office(args.office), load_uci(args.csv)
         weave_from(ring, args)
+        speed_from(ring, args)
         sim_ring = simulate(office, args)
     except (ConfigError, ValueError) as err:
         sys.exit(str(err))
