@@ -377,14 +377,14 @@ def random_candidate(
             float(rng.uniform(*bounds.path_length)),
         )
         height = bounds.length(width, path_length, 6 if l_room else 4)
+        notch = random_notch(rng, width, height, bounds) if l_room else None
         shape = str(rng.choice(shapes))
         if l_room and shape == "open-side":
             raise ValueError("an L-shaped office has no open side: --shapes closed doorway")
         openings, row = random_openings(rng, shape, width, height, bounds)
-        notch = random_notch(rng, width, height, bounds) if l_room else None
         c = Candidate(width, path_length, (), openings, row, notch)
-        if (shape != "closed" and not openings) or office(c, bounds) is None:
-            continue
+        if (notch is None and shape != "closed" and not openings) or office(c, bounds) is None:
+            continue  # (an L whose doorways found no room is a closed L)
         n = int(rng.integers(N_PIECES[0], N_PIECES[1] + 1))
         for _ in range(200):  # place one at a time, each where it fits
             if len(c.specs) == n:
@@ -399,23 +399,27 @@ def random_notch(
 ) -> tuple[int, float, float]:
     """A corner and a cut of it that leaves each arm of the room its lane (``notch_fits``)."""
     least, turn = 2 * LANE_CORNER, bounds.clearance + LANE_CORNER
+    corner = int(rng.integers(len(CORNERS)))
     a = rng.uniform(least, max(least, width - 2 * turn))
     b = rng.uniform(least, max(least, height - 2 * turn))
-    return int(rng.integers(len(CORNERS))), float(a), float(b)
+    return corner, float(a), float(b)
 
 
 def mutate(rng: np.random.Generator, c: Candidate, bounds: Bounds) -> tuple[Candidate, Office]:
     """A small change (room, one piece's place, size, angle or material; a piece added,
     removed or replaced) that is still an office."""
+    if c.notch is not None and rng.random() < 0.25:  # the cut larger or smaller
+        while True:
+            corner, a, b = c.notch
+            new = replace(c, notch=(corner, a + rng.normal(0, 0.1), b + rng.normal(0, 0.1)))
+            if (o := office(new, bounds)) is not None:
+                return new, o
     while True:
         move = rng.integers(7 if c.openings else 6)
         specs = list(c.specs)
         k = int(rng.integers(len(specs)))
         new = c
-        if c.notch is not None and rng.random() < 0.2:  # the cut larger or smaller
-            corner, a, b = c.notch
-            new = replace(c, notch=(corner, *(np.array([a, b]) + rng.normal(0, 0.1, 2)).tolist()))
-        elif move == 0:
+        if move == 0:
             new = replace(
                 c,
                 width=float(np.clip(c.width + rng.normal(0, 0.05), *bounds.width)),
@@ -546,9 +550,13 @@ def main() -> None:
         help="every office an L, one corner cut away (the real robot turns left once a lap, where "
         "its followed-wall sensor loses the wall)",
     )
+    ap.add_argument(
+        "--speed", type=float, help="the bench's --speed, m/s (default: the real ring's)"
+    )
     opts = ap.parse_args()
-    weave = ["--real-weave"] if opts.real_weave else []
-    args = bench_parser().parse_args([str(opts.csv), "--duration", str(opts.duration), *weave])
+    bench = ["--real-weave"] if opts.real_weave else []
+    bench += ["--speed", str(opts.speed)] if opts.speed is not None else []
+    args = bench_parser().parse_args([str(opts.csv), "--duration", str(opts.duration), *bench])
     ring = load_uci(opts.csv)
     weave_from(ring, args)
     speed_from(ring, args)
@@ -602,7 +610,8 @@ def main() -> None:
         f"  python -m eval.bench.office_search {opts.csv} --out {opts.out} --trials {opts.trials}"
         f" --refine {refine} --seed {opts.seed} --duration {opts.duration:g}"
         f" --shapes {' '.join(opts.shapes)}{' --real-weave' if opts.real_weave else ''}"
-        f"{' --l-room' if opts.l_room else ''}\n"
+        f"{' --l-room' if opts.l_room else ''}"
+        f"{f' --speed {opts.speed:g}' if opts.speed is not None else ''}\n"
         f"Bench: {weave_label(args)}, {args.speed:.3f} m/s, seed {args.seed}. Within {100 * WITHIN:.0f} %: {within(best_sim, real)} of 12"
         f" (no echo + flicker {'missed' if best_rank[0] else 'met'}, {-best_rank[1]} bins);"
         f" worst {100 * best_rank[2]:.0f} %, at {worst}.\n",
