@@ -80,10 +80,10 @@ def test_statistics_on_known_readings():
 def test_sector_histograms_split_the_histogram_by_quarter_of_the_ring():
     # Three frames of a 12-sensor ring, every sensor at 2.2 m but: frame 0 hears the wall side
     # (270 deg) at 0.6 m and the front at 1.2 m; frame 1 the front too close, the back (180 deg)
-    # at 4.9 m, and nothing at 90 deg. 35 echoes.
+    # at 4.9 m; frame 2 nothing at 90 deg. 35 echoes.
     r = np.full((3, 12), 2.2)
     r[0, 9], r[0, 0] = 0.6, 1.2
-    r[1, 0], r[1, 6], r[1, 3] = -INF, 4.9, INF
+    r[1, 0], r[1, 6], r[2, 3] = -INF, 4.9, INF
     h = sector_histograms(r)
     expected = np.zeros((4, len(BINS) - 1))
     expected[0, [0, 2, 4]] = [1, 1, 7]  # front: too close (lowest bin), 1.2 m, seven at 2.2 m
