@@ -212,7 +212,7 @@ def test_an_office_file_with_a_bad_key_or_piece_is_refused_naming_it(tmp_path, t
 def test_the_shipped_office_is_the_searched_l_shaped_room():
     office = load_office(OFFICE_FILE)
     assert office.room == (4.166, 7.087) and office.walls == "plaster" and office.openings == []
-    assert office.notch == Notch(corner="top-right", size=(1.214, 1.434))
+    assert office.notch == Notch(corner="top-right", size=(1.3, 1.425))
     assert [p.name for p in office.pieces] == [
         "wall-1", "round-2", "box-3", "round-4", "wall-5", "wall-6"
     ]  # fmt: skip
@@ -221,11 +221,11 @@ def test_the_shipped_office_is_the_searched_l_shaped_room():
     assert sorted(walls) == sorted(
         [
             [0.0, 0.0, 4.166, 0.0],  # bottom
-            [4.166, 0.0, 4.166, 5.653],  # right, up to the cut
-            [0.0, 7.087, 2.952, 7.087],  # top, up to the cut
+            [4.166, 0.0, 4.166, 5.662],  # right, up to the cut
+            [0.0, 7.087, 2.866, 7.087],  # top, up to the cut
             [0.0, 0.0, 0.0, 7.087],  # left
-            [2.952, 7.087, 2.952, 5.653],  # the cut's two faces
-            [2.952, 5.653, 4.166, 5.653],
+            [2.866, 7.087, 2.866, 5.662],  # the cut's two faces
+            [2.866, 5.662, 4.166, 5.662],
         ]
     )
 
@@ -275,11 +275,11 @@ def test_an_l_shaped_office_refuses_what_does_not_fit_its_cut(notch, pieces, ope
 
 def test_the_benchs_default_reproduces_the_readmes_table():
     # README "Against real ultrasonic data", session 16 (seed 0, 600 s, the bench's default weave
-    # and the real ring's speed): no echo 12.7 %, flicker 2.7 %, bins 5.4 36.0 18.7 16.4 7.7 6.9
-    # 4.7 2.1 1.4 0.8 %.
+    # and the real ring's speed): no echo 12.6 %, flicker 2.7 %, bins 5.4 36.1 18.9 16.3 7.4 7.1
+    # 4.7 2.0 1.4 0.8 %.
     args = bench_parser().parse_args(["real.csv", "--speed", repr(REAL_SPEED)])
     sim = scored(statistics(simulate(load_office(OFFICE_FILE), args)))
-    table = [12.68, 2.74, 5.42, 35.95, 18.68, 16.41, 7.72, 6.93, 4.70, 2.07, 1.36, 0.75]
+    table = [12.62, 2.69, 5.44, 36.11, 18.88, 16.33, 7.38, 7.06, 4.67, 1.98, 1.37, 0.77]
     assert 100 * sim == pytest.approx(table, abs=0.06)
 
 

@@ -8,7 +8,9 @@ candidate runs the bench (``sim_calibration``: its wall follower, sensors, defau
 and is ranked (``rank``) on the 12 statistics the target names, relative to the real ring's: the
 no-echo rate and the flicker rate both within 20 % first (candidates missing either rank below any
 that keep both), then the count of the 10 range-histogram bins within 20 %, then the worst relative
-error of the 12 (``score``).
+error of the 12 (``score``). With ``--settle N``, N more refinement steps scored as the bench
+scores, at 600 s on three noise seeds (``settled``), so that the office kept does not owe its
+rank to one draw of the sensors' noise.
 
 Constrained by what the real ring measures (computed from the CSV at run time):
 
@@ -95,6 +97,12 @@ BEYOND = (0.5, 4.0)  # m: a doorway's corridor, to its far wall
 OPEN_BEYOND = 1 / 3  # chance that a doorway opens onto a space with nothing in range
 MAX_GAP = DOORWAY[1]  # m: the longest stretch without wall a reactive follower crosses straight
 GAP = 0.05  # m between two pieces
+PROGRESS = (
+    TextColumn("{task.description}"),
+    BarColumn(),
+    MofNCompleteColumn(),
+    TimeElapsedColumn(),
+)
 STATS = ["no echo", "flicker"] + [f"{a:.1f}-{b:.1f} m" for a, b in zip(BINS[:-1], BINS[1:])]
 
 
@@ -519,6 +527,44 @@ def table(real: np.ndarray, sims: dict[str, np.ndarray]) -> Table:
     return t
 
 
+SETTLE_SEEDS = (0, 1, 2)
+SETTLE_DURATION = 600.0  # s: the bench's
+
+
+def settled(o: Office, real: np.ndarray, args: argparse.Namespace) -> tuple[tuple, list[int]]:
+    """Sort key over ``SETTLE_SEEDS`` at ``SETTLE_DURATION`` (fewest statistics within 20 %, then
+    the worst relative error), and the count within on each seed."""
+    counts, worst = [], 0.0
+    for seed in SETTLE_SEEDS:
+        sim = evaluate(
+            o, argparse.Namespace(**{**vars(args), "duration": SETTLE_DURATION, "seed": seed})
+        )
+        counts.append(within(sim, real))
+        worst = max(worst, score(sim, real))
+    return (-min(counts), worst), counts
+
+
+def settle(
+    c: Candidate, o: Office, real: np.ndarray, b: Bounds, args: argparse.Namespace, opts
+) -> tuple[Candidate, Office, np.ndarray]:
+    """``opts.settle`` hill-climbing steps from ``c`` scored by ``settled``; the best, its office
+    and its statistics at the bench's seed 0."""
+    rng = np.random.default_rng(opts.settle_seed)
+    key, counts = settled(o, real, args)
+    with Progress(*PROGRESS, console=Console()) as progress:
+        task = progress.add_task("settle", total=opts.settle)
+        for _ in range(opts.settle):
+            c2, o2 = mutate(rng, c, b)
+            key2, counts2 = settled(o2, real, args)
+            if key2 < key:
+                c, o, key, counts = c2, o2, key2, counts2
+            progress.update(
+                task, advance=1, description=f"settle, best: {counts} within on seeds 0-2"
+            )
+    sim = evaluate(o, argparse.Namespace(**{**vars(args), "duration": SETTLE_DURATION, "seed": 0}))
+    return c, o, sim
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -553,6 +599,16 @@ def main() -> None:
     ap.add_argument(
         "--speed", type=float, help="the bench's --speed, m/s (default: the real ring's)"
     )
+    ap.add_argument(
+        "--settle",
+        type=int,
+        default=0,
+        metavar="N",
+        help="then N more refinement steps, each scored as the bench scores (600 s) on the "
+        "noise seeds 0, 1 and 2: a change is kept when the fewest statistics within 20 %% over "
+        "the three rises, or holds with a smaller worst error (a 300 s winner is partly luck)",
+    )
+    ap.add_argument("--settle-seed", type=int, default=1, help="the settling steps' random stream")
     opts = ap.parse_args()
     bench = ["--real-weave"] if opts.real_weave else []
     bench += ["--speed", str(opts.speed)] if opts.speed is not None else []
@@ -571,13 +627,7 @@ def main() -> None:
     )
     best, best_office, best_sim, best_rank = None, None, None, (2, 0, np.inf)
     per_shape: dict[str, tuple[int, int, float]] = {}
-    columns = (
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-    )
-    with Progress(*columns, console=console) as progress:
+    with Progress(*PROGRESS, console=console) as progress:
         task = progress.add_task("random", total=opts.trials + refine)
         for step in range(opts.trials + refine):
             if step < opts.trials or best is None:
@@ -596,12 +646,16 @@ def main() -> None:
                 description=f"{stage}, best: no echo + flicker {'missed' if best_rank[0] else 'met'}"
                 f", {-best_rank[1]} bins, worst {100 * best_rank[2]:.0f} %",
             )
+    scored_at = f"{opts.duration:g} s"
+    if opts.settle:
+        best, best_office, best_sim = settle(best, best_office, real, b, args, opts)
+        best_rank, scored_at = rank(best_sim, real), f"{SETTLE_DURATION:g} s, seed 0"
     for name, (miss, bins, worst) in sorted(per_shape.items()):
         console.print(
             f"best {name}: no echo + flicker {'missed' if miss else 'met'}, {-bins} bins within"
             f" {100 * WITHIN:.0f} %, worst {100 * worst:.0f} %"
         )
-    console.print(table(real, {f"best ({opts.duration:g} s)": best_sim}))
+    console.print(table(real, {f"best ({scored_at})": best_sim}))
     worst = STATS[int(np.argmax(relative_errors(best_sim, real)))]
     dump(
         best_office,
@@ -611,8 +665,9 @@ def main() -> None:
         f" --refine {refine} --seed {opts.seed} --duration {opts.duration:g}"
         f" --shapes {' '.join(opts.shapes)}{' --real-weave' if opts.real_weave else ''}"
         f"{' --l-room' if opts.l_room else ''}"
-        f"{f' --speed {opts.speed:g}' if opts.speed is not None else ''}\n"
-        f"Bench: {weave_label(args)}, {args.speed:.3f} m/s, seed {args.seed}. Within {100 * WITHIN:.0f} %: {within(best_sim, real)} of 12"
+        f"{f' --speed {opts.speed:g}' if opts.speed is not None else ''}"
+        f"{f' --settle {opts.settle} --settle-seed {opts.settle_seed}' if opts.settle else ''}\n"
+        f"Bench: {weave_label(args)}, {args.speed:.3f} m/s, {scored_at}. Within {100 * WITHIN:.0f} %: {within(best_sim, real)} of 12"
         f" (no echo + flicker {'missed' if best_rank[0] else 'met'}, {-best_rank[1]} bins);"
         f" worst {100 * best_rank[2]:.0f} %, at {worst}.\n",
     )
