@@ -456,6 +456,19 @@ def test_the_search_writes_an_l_shaped_office_the_bench_loads(tmp_path):
     assert search_office(replace(c, notch=(1, 2.0, 1.4)), b) is None  # an arm too narrow
 
 
+def test_settling_scores_an_office_on_three_noise_seeds_at_the_benchs_duration(monkeypatch):
+    import eval.bench.office_search as search
+
+    monkeypatch.setattr(search, "SETTLE_DURATION", 20.0)  # the bench's 600 s, shortened
+    office, args = Office(room=(4.4, 4.6)), _bench_args(weave=0.05)
+    sims = [search.evaluate(office, search.as_bench(args, s)) for s in (0, 1, 2)]
+    assert not np.array_equal(sims[0], sims[1])  # three draws of the noise
+    real = sims[0] + 0.01  # no empty statistic to divide by
+    key, counts = search.settled(office, real, args)
+    assert counts == [within(sim, real) for sim in sims] and key[0] == -min(counts)
+    assert key[1] == pytest.approx(max(score(sim, real) for sim in sims))
+
+
 def test_the_search_checks_the_lane_of_the_room_it_writes():
     # a 4.4004 m room is written as 4.400 m: its lane's right leg moves 0.4 mm towards a box whose
     # right edge stands at x = 2.920, 0.5804 m from the unrounded leg and 0.5800 m from the written

@@ -531,29 +531,37 @@ SETTLE_SEEDS = (0, 1, 2)
 SETTLE_DURATION = 600.0  # s: the bench's
 
 
+def as_bench(args: argparse.Namespace, seed: int) -> argparse.Namespace:
+    """The search's bench options at the bench's own duration and noise ``seed``."""
+    return argparse.Namespace(**{**vars(args), "duration": SETTLE_DURATION, "seed": seed})
+
+
 def settled(o: Office, real: np.ndarray, args: argparse.Namespace) -> tuple[tuple, list[int]]:
     """Sort key over ``SETTLE_SEEDS`` at ``SETTLE_DURATION`` (fewest statistics within 20 %, then
     the worst relative error), and the count within on each seed."""
     counts, worst = [], 0.0
     for seed in SETTLE_SEEDS:
-        sim = evaluate(
-            o, argparse.Namespace(**{**vars(args), "duration": SETTLE_DURATION, "seed": seed})
-        )
+        sim = evaluate(o, as_bench(args, seed))
         counts.append(within(sim, real))
         worst = max(worst, score(sim, real))
     return (-min(counts), worst), counts
 
 
 def settle(
-    c: Candidate, o: Office, real: np.ndarray, b: Bounds, args: argparse.Namespace, opts
+    c: Candidate,
+    o: Office,
+    real: np.ndarray,
+    b: Bounds,
+    args: argparse.Namespace,
+    steps: int,
+    rng: np.random.Generator,
 ) -> tuple[Candidate, Office, np.ndarray]:
-    """``opts.settle`` hill-climbing steps from ``c`` scored by ``settled``; the best, its office
-    and its statistics at the bench's seed 0."""
-    rng = np.random.default_rng(opts.settle_seed)
+    """``steps`` hill-climbing steps from ``c`` scored by ``settled``; the best, its office and
+    its statistics at the bench's seed 0."""
     key, counts = settled(o, real, args)
     with Progress(*PROGRESS, console=Console()) as progress:
-        task = progress.add_task("settle", total=opts.settle)
-        for _ in range(opts.settle):
+        task = progress.add_task("settle", total=steps)
+        for _ in range(steps):
             c2, o2 = mutate(rng, c, b)
             key2, counts2 = settled(o2, real, args)
             if key2 < key:
@@ -561,8 +569,7 @@ def settle(
             progress.update(
                 task, advance=1, description=f"settle, best: {counts} within on seeds 0-2"
             )
-    sim = evaluate(o, argparse.Namespace(**{**vars(args), "duration": SETTLE_DURATION, "seed": 0}))
-    return c, o, sim
+    return c, o, evaluate(o, as_bench(args, 0))
 
 
 def main() -> None:
@@ -648,7 +655,9 @@ def main() -> None:
             )
     scored_at = f"{opts.duration:g} s"
     if opts.settle:
-        best, best_office, best_sim = settle(best, best_office, real, b, args, opts)
+        best, best_office, best_sim = settle(
+            best, best_office, real, b, args, opts.settle, np.random.default_rng(opts.settle_seed)
+        )
         best_rank, scored_at = rank(best_sim, real), f"{SETTLE_DURATION:g} s, seed 0"
     for name, (miss, bins, worst) in sorted(per_shape.items()):
         console.print(
