@@ -160,6 +160,11 @@ UCI_CSV = Path(__file__).resolve().parents[2] / "shared/data/ultrasonic/uci-wall
 WEAVE = 0.21  # m: the real ring's weave amplitude (followed_wall on the UCI CSV: 0.211)
 
 
+def _perimeter(loop: np.ndarray) -> float:
+    """Length of a closed path, the last point back to the first."""
+    return float(np.linalg.norm(np.diff(loop, axis=0, append=loop[:1]), axis=1).sum())
+
+
 def _bench_args(**kw):
     argv = ["real.csv", "--weave", str(kw.pop("weave", WEAVE)), "--weave-period", "18.8"]
     argv += ["--speed", str(kw.pop("speed", REAL_SPEED))]
@@ -235,16 +240,14 @@ def test_an_l_shaped_rooms_lane_turns_left_once_and_keeps_its_clearance():
     corners = office.outline()
     assert corners.tolist() == [[0, 5], [4.4, 5], [4.4, 0], [1.2, 0], [1.2, 1.5], [0, 1.5]]
     loop = office.lane(0.9)
-    step = np.diff(loop, axis=0, append=loop[:1])
+    step = np.diff(loop, axis=0, append=loop[:1])  # closed: the last point back to the first
     heading = np.unwrap(np.arctan2(step[:, 1], step[:, 0]))
     turns = np.diff(heading)
     assert heading[-1] - heading[0] == pytest.approx(-2 * np.pi, abs=0.05)  # one lap, clockwise
     assert turns[turns > 0].sum() == pytest.approx(np.pi / 2, abs=0.05)  # one left quarter turn
     # as long as its bounding rectangle's lane less two more rounded turns (2 - pi / 2) 0.5 m each
     rect = lane(outline(4.4, 5.0), 0.9)
-    length = np.linalg.norm(step, axis=1).sum()
-    rect_length = np.linalg.norm(np.diff(rect, axis=0, append=rect[:1]), axis=1).sum()
-    assert length == pytest.approx(rect_length - 2 * (2 - np.pi / 2) * 0.5, abs=0.02)
+    assert _perimeter(loop) == pytest.approx(_perimeter(rect) - 2 * (2 - np.pi / 2) * 0.5, abs=0.02)
     gap = point_segment_distance(loop, office.wall_segments())
     assert gap.min() == pytest.approx(0.9, abs=1e-6)  # the lane's legs along every wall
 
@@ -404,8 +407,7 @@ def test_bounds_length_gives_the_lane_the_lap_asks_for():
     b = _bounds()
     for width, path_length in ((4.2, 9.0), (4.6, 11.0)):
         loop = lane(outline(width, b.length(width, path_length)), b.clearance)
-        perimeter = np.linalg.norm(np.diff(loop, axis=0, append=loop[:1]), axis=1).sum()
-        assert perimeter == pytest.approx(path_length, abs=0.02)
+        assert _perimeter(loop) == pytest.approx(path_length, abs=0.02)
 
 
 def test_random_offices_are_plausible_and_clear_of_the_lane():
@@ -435,8 +437,9 @@ def test_random_l_shaped_offices_keep_their_lane_and_the_laps_length():
         c, office = random_candidate(rng, b, (shape_,), l_room=True)
         assert office.notch is not None and c.corners == 6
         loop = office.lane(b.clearance)
-        perimeter = np.linalg.norm(np.diff(loop, axis=0, append=loop[:1]), axis=1).sum()
-        assert perimeter == pytest.approx(c.path_length, abs=0.02)  # Bounds.length, six corners
+        assert _perimeter(loop) == pytest.approx(
+            c.path_length, abs=0.02
+        )  # Bounds.length, six corners
         assert lane_intrusions(office, loop, b.half_width) == []
         a, h = office.notch.size
         assert min(a, h) >= 1.0 and office.room[0] - a >= 2.8 and office.room[1] - h >= 2.8

@@ -151,12 +151,11 @@ class Office(_Section):
             a, b = self.notch.size
             if not (0 < a < width and 0 < b < height):
                 raise ValueError(f"notch: size {list(self.notch.size)} is not within the room")
-            cut = np.array([self.notch_point(), self.outline_corner()])
+            box = np.array([self.notch_point(), self.outline_corner()])
+            lo, hi = box.min(axis=0) + 1e-9, box.max(axis=0) - 1e-9
             for k, piece in enumerate(self.pieces):
-                inside = np.all((piece.points() > cut.min(axis=0) + 1e-9), axis=1) & np.all(
-                    piece.points() < cut.max(axis=0) - 1e-9, axis=1
-                )
-                if inside.any():
+                pts = piece.points()
+                if np.any(np.all((pts > lo) & (pts < hi), axis=1)):
                     raise ValueError(f"pieces.{k} ({piece.name!r}) stands in the notch")
         for side in SIDES:
             spans = sorted(o.span for o in self.openings if o.side == side)
@@ -194,10 +193,8 @@ class Office(_Section):
             return None
         corner, inner = self.outline_corner(), self.notch_point()
         along = 0 if side in ("bottom", "top") else 1
-        on_side = {"bottom": corner[1] == 0, "top": corner[1] > 0, "left": corner[0] == 0}.get(
-            side, corner[0] > 0
-        )
-        if not on_side:
+        sides = ("bottom" if corner[1] == 0 else "top", "left" if corner[0] == 0 else "right")
+        if side not in sides:  # the two sides that meet at the cut corner
             return None
         a, b = sorted((corner[along], inner[along]))
         return (float(a), float(b))
@@ -360,18 +357,28 @@ def wall_following(
     return PoseStream(t, np.concatenate([xy, heading[:, None]], axis=1))
 
 
+def _echoes(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which readings of ``r`` are echoes (``inf`` and ``nan`` are not), and the readings with too
+    close (``-inf``) as 0 m, an echo in the lowest bin."""
+    return ~np.isposinf(r) & ~np.isnan(r), np.where(np.isneginf(r), 0.0, r)
+
+
+def _binned(ranges: np.ndarray) -> np.ndarray:
+    """Counts of echo ``ranges`` in the ``BINS``, the last one holding everything from 4.5 m."""
+    return np.histogram(np.clip(ranges, 0.0, BINS[-1] - 1e-9), BINS)[0]
+
+
 def statistics(r: np.ndarray) -> dict[str, np.ndarray | float]:
     """(T, 12) readings, ``inf`` no echo (too close counts as an echo at the lowest bin)."""
-    echo = ~np.isposinf(r) & ~np.isnan(r)
-    ranges = np.where(np.isneginf(r), 0.0, r)[echo]
+    echo, near = _echoes(r)
+    ranges = near[echo]
     both = echo[1:] & echo[:-1]
-    diff = np.abs(np.diff(np.where(echo, np.where(np.isneginf(r), 0.0, r), 0.0), axis=0))
+    diff = np.abs(np.diff(np.where(echo, near, 0.0), axis=0))
     return {
         "no_echo": 1.0 - echo.mean(),
         "no_echo_per_sensor": 1.0 - echo.mean(axis=0),
         "deciles": np.quantile(ranges, np.linspace(0.1, 0.9, 9)),
-        "histogram": np.histogram(np.clip(ranges, 0.0, BINS[-1] - 1e-9), BINS)[0]
-        / max(1, ranges.size),
+        "histogram": _binned(ranges) / max(1, ranges.size),
         "jitter": float(np.median(diff[both])),
         "jitter_per_sensor": np.array([np.median(diff[both[:, k], k]) for k in range(r.shape[1])]),
         "flicker": float((echo[:-1] & ~echo[1:]).sum() / max(1, echo[:-1].sum())),
@@ -381,14 +388,10 @@ def statistics(r: np.ndarray) -> dict[str, np.ndarray | float]:
 def sector_histograms(r: np.ndarray) -> np.ndarray:
     """(4, bins): the echoes of each quarter of a (T, 12) ring (``RING_SECTORS``) by range bin, over
     all the ring's echoes, so the four rows add up to ``statistics``' histogram."""
-    echo = ~np.isposinf(r) & ~np.isnan(r)
-    ranges = np.clip(np.where(np.isneginf(r), 0.0, r), 0.0, BINS[-1] - 1e-9)
+    echo, near = _echoes(r)
     total = max(1, int(echo.sum()))
     return np.stack(
-        [
-            np.histogram(ranges[:, k][echo[:, k]], BINS)[0] / total
-            for k in map(list, RING_SECTORS.values())
-        ]
+        [_binned(near[:, k][echo[:, k]]) / total for k in map(list, RING_SECTORS.values())]
     )
 
 
